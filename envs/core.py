@@ -1,0 +1,165 @@
+"""The one environment API of vdx: pure `reset(key) -> State`, `step(State, action) -> State`.
+
+Every env in `envs/` (cliff walk, point mass, MJX Fetch, MJX locomotion) subclasses `Env` and
+returns the same strongly typed `State`, so one compiled `train_step` serves all of them:
+
+- `obs` is the observation *without* the goal; learners feed `concat(desired_goal, obs)`
+  (the authors' layout, reference protocol) to their networks.
+- `achieved_goal` / `desired_goal` are the goal-space vectors (size `goal_size`; 0 for envs
+  without goals, such as locomotion).
+- `reward`, `done`, `terminated`, `success` describe the step that produced this state.
+  `done` = the episode ended (time limit or termination); `terminated` = it ended in a state
+  with no future (do not bootstrap). A time-limit end is `done=1, terminated=0`.
+- `next_obs` / `next_achieved_goal` are the true observation reached by the last step. Without an
+  automatic reset they equal `obs` / `achieved_goal`; `step_with_auto_reset` replaces `obs`
+  (and goals) by a fresh episode's first ones but keeps these, so a replay buffer stores the true
+  last observation of an episode, never the observation after the reset.
+
+All float fields are float32 and all integer fields int32 (strong types: a jitted function fed
+its own output must not compile twice, see ../shared/docs/env-notes.md).
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class State:
+    data: Any  # env-internal state (grid position, mjx.Data, ...)
+    obs: jax.Array  # (observation_size,) float32, no goal
+    achieved_goal: jax.Array  # (goal_size,) float32
+    desired_goal: jax.Array  # (goal_size,) float32
+    reward: jax.Array  # () float32, reward of the step that led here
+    done: jax.Array  # () float32, 1.0 if that step ended the episode
+    terminated: jax.Array  # () float32, 1.0 if it ended with no future (no bootstrap)
+    success: jax.Array  # () float32, is_success(achieved_goal, desired_goal) after that step
+    step_count: jax.Array  # () int32, steps taken in the current episode
+    key: jax.Array  # PRNG key for stochastic dynamics and the next automatic reset
+    next_obs: jax.Array  # (observation_size,) true observation reached by the last step
+    next_achieved_goal: jax.Array  # (goal_size,) true achieved goal reached by the last step
+
+
+def make_state(data, obs, achieved_goal, desired_goal, key, reward=0.0, done=0.0,
+               terminated=0.0, success=0.0, step_count=0) -> State:
+    """Builds a strongly typed State; `next_*` start equal to the current observation."""
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    obs, achieved_goal = f32(obs), f32(achieved_goal)
+    return State(data=data, obs=obs, achieved_goal=achieved_goal, desired_goal=f32(desired_goal),
+                 reward=f32(reward), done=f32(done), terminated=f32(terminated),
+                 success=f32(success), step_count=jnp.asarray(step_count, jnp.int32), key=key,
+                 next_obs=obs, next_achieved_goal=achieved_goal)
+
+
+class Env(abc.ABC):
+    """Base class: subclasses implement `reset`, `step`, `compute_reward`, `is_success`.
+
+    `step` does not reset; it sets `done=1` once `step_count` reaches `episode_length`.
+    Subclasses are immutable after `__init__` (their settings are closed over by jit).
+    """
+
+    episode_length: int = 50
+
+    @abc.abstractmethod
+    def reset(self, key: jax.Array) -> State: ...
+
+    @abc.abstractmethod
+    def step(self, state: State, action: jax.Array) -> State: ...
+
+    def compute_reward(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
+        """Reward for reaching `achieved_goal` when `desired_goal` is asked (batched over leading
+        axes); used by HER to recompute relabelled rewards. Default: -1 unless successful."""
+        return self.is_success(achieved_goal, desired_goal) - 1.0
+
+    def is_success(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
+        """1.0 where the goal counts as reached (batched over leading axes)."""
+        raise NotImplementedError(f"{type(self).__name__} has no goals")
+
+    def density_target(self, goal: jax.Array, obs: jax.Array) -> jax.Array:
+        """The quantity whose discounted future density UVD models, for `goal` (an achieved goal
+        when training the flow, the desired goal when evaluating the critic's lower bound) seen
+        from observation `obs` (the flow's context state). Default: the goal itself. Fetch
+        overrides it with the object's planar displacement `goal_xy - object_xy(obs)`, as the
+        authors did (reference protocol)."""
+        del obs
+        return goal
+
+    @property
+    def action_size(self) -> int:
+        raise NotImplementedError
+
+    @property
+    def observation_size(self) -> int:
+        return self._shapes().obs.shape[-1]
+
+    @property
+    def goal_size(self) -> int:
+        return self._shapes().desired_goal.shape[-1]
+
+    @property
+    def density_target_size(self) -> int:
+        s = self._shapes()
+        return jax.eval_shape(self.density_target, s.desired_goal, s.obs).shape[-1]
+
+    def _shapes(self) -> State:
+        return jax.eval_shape(self.reset, jax.random.key(0))
+
+    def render(self, state: State) -> Any:
+        """An RGB frame (H, W, 3) uint8 of one (unbatched) state; optional per env."""
+        raise NotImplementedError(f"{type(self).__name__} cannot render")
+
+
+def step_with_auto_reset(env: Env, state: State, action: jax.Array) -> State:
+    """`env.step`, then, where the episode ended, a full `env.reset` with a fresh key.
+
+    A full reset (not brax's restore-the-first-state) so each episode draws a new goal. The
+    returned state keeps the finished step's reward, done, terminated, success, next_obs and
+    next_achieved_goal, so the transition recorded from it is the true last one.
+    """
+    stepped = env.step(state, action)
+    key, reset_key = jax.random.split(stepped.key)
+    fresh = env.reset(reset_key)
+    ended = stepped.done > 0
+    started = jax.tree.map(lambda new, old: jnp.where(ended, new, old), fresh, stepped)
+    return started.replace(reward=stepped.reward, done=stepped.done,
+                           terminated=stepped.terminated, success=stepped.success,
+                           next_obs=stepped.next_obs,
+                           next_achieved_goal=stepped.next_achieved_goal, key=key)
+
+
+_REGISTRY: dict[str, Callable[..., Env]] = {}
+
+
+def register(name: str, factory: Callable[..., Env]) -> None:
+    """Registers an env constructor under `name` (called at import of its module)."""
+    _REGISTRY[name] = factory
+
+
+def names() -> list[str]:
+    """All registered env names."""
+    _import_all()
+    return sorted(_REGISTRY)
+
+
+def make(name: str, **kwargs) -> Env:
+    """Builds the env `name` with keyword overrides of its settings; unknown names fail with the
+    list of accepted ones."""
+    _import_all()
+    if name not in _REGISTRY:
+        raise ValueError(f"env_name={name!r} is not an env; accepted: {', '.join(names())}")
+    return _REGISTRY[name](**kwargs)
+
+
+def _import_all() -> None:
+    import importlib
+    for module in ("envs.cliffwalk", "envs.pointmass", "envs.fetch"):
+        try:
+            importlib.import_module(module)
+        except ModuleNotFoundError as e:  # a room not built yet
+            if e.name != module:
+                raise
