@@ -1,0 +1,163 @@
+"""The one configuration schema of vdx (ml_collections), its defaults and its validation.
+
+Experiment files in `experiments/` start from `base_config()` and override fields; the runner
+locks the result (a mistyped key fails with the nearest valid names) and calls `validate` before
+anything is compiled. Defaults are the authors' Fetch settings (reference protocol) where one
+exists.
+"""
+
+from __future__ import annotations
+
+import difflib
+
+import ml_collections
+
+LEARNERS = ("td3", "her", "uvd")
+OFFSET_DISTRIBUTIONS = ("uniform", "geometric")
+SWEEPABLE = ("actor_lr", "critic_lr", "flow_lr", "exploration_noise")
+
+
+def base_config() -> ml_collections.ConfigDict:
+    c = ml_collections.ConfigDict()
+    c.name = ""  # experiment name (runs/<name>/...); set by each experiment file
+    c.env_name = "PointMass"
+    c.env_kwargs = ml_collections.ConfigDict()  # keyword settings of the env constructor
+    c.learner = "uvd"  # td3 | her | uvd
+    c.seed = 0
+    c.num_seeds = 1  # seeds trained side by side in one process (vmap)
+    # Per-seed values of sweepable hyper-parameters (one compile serves the grid): a mapping
+    # name -> list of num_seeds numbers, e.g. {"critic_lr": [1e-4, 8e-4]}. Names: SWEEPABLE.
+    c.sweep = ml_collections.ConfigDict()
+
+    # Data collection: one train_step = env_steps_per_train_step steps of num_envs envs, then
+    # updates_per_train_step gradient updates.
+    c.num_envs = 1
+    c.env_steps_per_train_step = 1
+    c.updates_per_train_step = 1
+    c.num_train_steps = 2_000_000
+    c.replay_size = 1_500_000
+    c.min_replay_size = 1_000  # no gradient update before this many transitions are stored
+    c.batch_size = 512
+    c.exploration_noise = 0.1  # Gaussian sigma of the behaviour policy (exp(-2.3))
+    c.explore_with_target_policy = True  # the authors' behaviour policy is mu' + noise
+    c.random_action_steps = 0  # uniformly random actions for the first steps of each env
+
+    # TD3
+    c.gamma = 0.98
+    c.tau = 0.01
+    c.policy_delay = 2
+    c.target_noise = 0.0
+    c.target_noise_clip = 0.5
+    c.actor_burnin = 10_000  # gradient updates before the actor starts learning
+    c.optimizer = "rmsprop"  # adam | rmsprop (the authors' code: RMSprop)
+    c.actor_lr = 8e-4
+    c.critic_lr = 8e-4
+    c.actor_hidden = (400, 400)
+    c.critic_hidden = (400, 400)
+    c.activation = "leaky_relu"
+    c.critic_output = ""  # "" = the learner's default: tanh for td3/her, linear for uvd
+    c.critic_output_scale = 50.0
+    c.shuffle_goals = False  # permute goals within each critic batch (authors' Slide)
+
+    # HER
+    c.her = ml_collections.ConfigDict()
+    c.her.strategy = "future"  # future | final
+    c.her.relabel_probability = 0.8
+
+    # UVD
+    c.uvd = ml_collections.ConfigDict()
+    c.uvd.density_window = 50_000  # the short "density" replay memory (most recent transitions)
+    c.uvd.sequence_length = 4  # truncation T of the density horizon; 0 = up to the episode end
+    c.uvd.offset_distribution = "uniform"  # uniform (weight gamma^j) | geometric
+    c.uvd.reward_factor = 0.02
+    c.uvd.flow_layers = 6
+    c.uvd.flow_hidden = (300, 300)
+    c.uvd.flow_random_order = False
+    c.uvd.flow_lr = 2e-4
+    c.uvd.flow_weight_decay = 1e-5
+    c.uvd.flow_target_period = 1  # refresh the frozen target flow every M updates
+    c.uvd.average_logits = False
+    c.uvd.spatial_smoothing = 0.0  # std of Gaussian noise on the density target
+    c.uvd.temporal_smoothing = 0.0
+
+    # Evaluation and bookkeeping (the runner)
+    c.eval_every = 10_000  # train steps between evaluations
+    c.eval_episodes = 50
+    c.checkpoint_every = 0  # train steps between checkpoints; 0 = at every evaluation
+    c.keep_checkpoints = 3
+    c.devices = "all"
+    c.matmul_precision = "highest"  # JAX default matmul precision (TF32 hurts exp(log F))
+    c.wandb = False
+    return c
+
+
+def nearest(name: str, valid) -> str:
+    close = difflib.get_close_matches(name, list(valid), n=3, cutoff=0.5)
+    return f" (did you mean {', '.join(close)}?)" if close else ""
+
+
+class ConfigError(ValueError):
+    """A configuration field with an impossible value; the message names field, value, accepted."""
+
+
+def _fail(field: str, value, accepted: str):
+    raise ConfigError(f"config.{field}={value!r} is invalid: {accepted}")
+
+
+def validate(c: ml_collections.ConfigDict) -> None:
+    """Checks every field that can be checked without compiling; raises ConfigError."""
+    if c.learner not in LEARNERS:
+        _fail("learner", c.learner, f"accepted: {', '.join(LEARNERS)}{nearest(c.learner, LEARNERS)}")
+    for field in ("num_seeds", "num_envs", "env_steps_per_train_step", "updates_per_train_step",
+                  "num_train_steps", "replay_size", "batch_size", "policy_delay", "eval_every",
+                  "eval_episodes", "keep_checkpoints", "uvd.density_window", "uvd.flow_layers"):
+        value = c[field] if "." not in field else c[field.split(".")[0]][field.split(".")[1]]
+        if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+            _fail(field, value, "accepted: a positive integer")
+    for field in ("min_replay_size", "actor_burnin", "random_action_steps", "checkpoint_every",
+                  "uvd.sequence_length", "uvd.flow_target_period"):
+        value = c[field] if "." not in field else c[field.split(".")[0]][field.split(".")[1]]
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            _fail(field, value, "accepted: an integer >= 0")
+    if c.uvd.flow_target_period < 1:
+        _fail("uvd.flow_target_period", c.uvd.flow_target_period, "accepted: an integer >= 1")
+    if not 0.0 < c.gamma < 1.0:
+        _fail("gamma", c.gamma, "accepted: a number in (0, 1)")
+    if not 0.0 < c.tau <= 1.0:
+        _fail("tau", c.tau, "accepted: a number in (0, 1]")
+    for field in ("actor_lr", "critic_lr"):
+        if not c[field] > 0:
+            _fail(field, c[field], "accepted: a positive number")
+    if not c.uvd.flow_lr > 0:
+        _fail("uvd.flow_lr", c.uvd.flow_lr, "accepted: a positive number")
+    if c.exploration_noise < 0:
+        _fail("exploration_noise", c.exploration_noise, "accepted: a number >= 0")
+    if c.replay_size < c.num_envs:
+        _fail("replay_size", c.replay_size, f"accepted: at least num_envs={c.num_envs}")
+    if c.uvd.density_window > c.replay_size:
+        _fail("uvd.density_window", c.uvd.density_window,
+              f"accepted: at most replay_size={c.replay_size} (the window is a view of the buffer)")
+    if c.batch_size > max(c.min_replay_size, 1):
+        _fail("batch_size", c.batch_size,
+              f"accepted: at most min_replay_size={c.min_replay_size} (the warm-up must hold a batch)")
+    if c.optimizer not in ("adam", "rmsprop"):
+        _fail("optimizer", c.optimizer, "accepted: adam, rmsprop")
+    if c.critic_output not in ("", "linear", "tanh"):
+        _fail("critic_output", c.critic_output, "accepted: '' (learner default), linear, tanh")
+    if c.her.strategy not in ("future", "final"):
+        _fail("her.strategy", c.her.strategy, "accepted: future, final")
+    if not 0.0 <= c.her.relabel_probability <= 1.0:
+        _fail("her.relabel_probability", c.her.relabel_probability, "accepted: a number in [0, 1]")
+    if c.uvd.offset_distribution not in OFFSET_DISTRIBUTIONS:
+        _fail("uvd.offset_distribution", c.uvd.offset_distribution,
+              f"accepted: {', '.join(OFFSET_DISTRIBUTIONS)}")
+    if not 0.0 <= c.uvd.temporal_smoothing < 1.0:
+        _fail("uvd.temporal_smoothing", c.uvd.temporal_smoothing, "accepted: a number in [0, 1)")
+    if c.uvd.spatial_smoothing < 0:
+        _fail("uvd.spatial_smoothing", c.uvd.spatial_smoothing, "accepted: a number >= 0")
+    for name, values in c.sweep.items():
+        if name not in SWEEPABLE:
+            _fail(f"sweep.{name}", values,
+                  f"accepted names: {', '.join(SWEEPABLE)}{nearest(name, SWEEPABLE)}")
+        if len(values) != c.num_seeds:
+            _fail(f"sweep.{name}", values, f"accepted: a list of num_seeds={c.num_seeds} numbers")

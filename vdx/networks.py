@@ -1,0 +1,103 @@
+"""Actor and twin-critic MLPs (TD3, Fujimoto et al. 2018; paper appendix A, Tables 1-2).
+
+- Actor mu(s): MLP -> tanh, last layer initialised with std 0.01 and zero bias (reference
+  protocol), so a new policy outputs actions near 0.
+- Twin critics Q1, Q2(s, a): two independent heads created by one `nn.vmap`-ed init (a leading
+  axis of size 2 on every parameter), evaluated in one call. Output either linear (UVD: the
+  density is unbounded above) or `scale * tanh(x)` (TD3 and HER: [-50, 50], appendix A).
+
+Networks are flax.linen modules; their parameters are plain pytrees and all calls go through
+`module.apply({"params": p}, ...)`, so learners stay pure functions over pytrees.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
+    "leaky_relu": lambda x: nn.leaky_relu(x, negative_slope=0.01),  # torch's default slope
+    "relu": nn.relu,
+    "elu": nn.elu,
+    "gelu": nn.gelu,
+    "swish": nn.swish,
+    "tanh": jnp.tanh,
+}
+
+CRITIC_OUTPUTS = ("linear", "tanh")
+
+
+def activation(name: str) -> Callable[[jax.Array], jax.Array]:
+    if name not in ACTIVATIONS:
+        raise ValueError(f"activation={name!r} is not known; accepted: {', '.join(ACTIVATIONS)}")
+    return ACTIVATIONS[name]
+
+
+class MLP(nn.Module):
+    """Dense layers with `activation` between them; the last layer optionally small-initialised."""
+
+    hidden_sizes: Sequence[int]
+    output_size: int
+    activation: str = "leaky_relu"
+    last_layer_std: float | None = None  # None: the default (lecun normal) init
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        act = activation(self.activation)
+        for size in self.hidden_sizes:
+            x = act(nn.Dense(size)(x))
+        if self.last_layer_std is None:
+            return nn.Dense(self.output_size)(x)
+        return nn.Dense(self.output_size,
+                        kernel_init=nn.initializers.normal(self.last_layer_std),
+                        bias_init=nn.initializers.zeros)(x)
+
+
+class Actor(nn.Module):
+    """Deterministic policy a = tanh(MLP(s)) in [-1, 1]^action_size."""
+
+    action_size: int
+    hidden_sizes: Sequence[int] = (400, 400)
+    activation: str = "leaky_relu"
+    last_layer_std: float = 0.01
+
+    @nn.compact
+    def __call__(self, state: jax.Array) -> jax.Array:
+        return jnp.tanh(MLP(self.hidden_sizes, self.action_size, self.activation,
+                            self.last_layer_std)(state))
+
+
+class Critic(nn.Module):
+    """One Q head: Q(s, a) = MLP(concat(s, a)), linear or `output_scale * tanh`."""
+
+    hidden_sizes: Sequence[int] = (400, 400)
+    activation: str = "leaky_relu"
+    output: str = "linear"
+    output_scale: float = 50.0
+
+    @nn.compact
+    def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
+        q = MLP(self.hidden_sizes, 1, self.activation)(jnp.concatenate([state, action], -1))[..., 0]
+        if self.output == "tanh":
+            return self.output_scale * jnp.tanh(q)
+        if self.output != "linear":
+            raise ValueError(f"critic output={self.output!r}; accepted: {', '.join(CRITIC_OUTPUTS)}")
+        return q
+
+
+class TwinCritic(nn.Module):
+    """Two independent critics from one vmapped init; returns (2, ...) Q values."""
+
+    hidden_sizes: Sequence[int] = (400, 400)
+    activation: str = "leaky_relu"
+    output: str = "linear"
+    output_scale: float = 50.0
+
+    @nn.compact
+    def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
+        twin = nn.vmap(Critic, variable_axes={"params": 0}, split_rngs={"params": True},
+                       in_axes=None, out_axes=0, axis_size=2)
+        return twin(self.hidden_sizes, self.activation, self.output, self.output_scale)(state, action)
