@@ -161,3 +161,34 @@ def validate(c: ml_collections.ConfigDict) -> None:
                   f"accepted names: {', '.join(SWEEPABLE)}{nearest(name, SWEEPABLE)}")
         if len(values) != c.num_seeds:
             _fail(f"sweep.{name}", values, f"accepted: a list of num_seeds={c.num_seeds} numbers")
+
+
+VARIANTS = ("", "smoke")
+
+
+def smoke(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """The `smoke` variant: same experiment, tiny networks and a few hundred steps on a CPU."""
+    c.actor_hidden = c.critic_hidden = (32, 32)
+    c.uvd.flow_hidden = (32, 32)
+    c.uvd.flow_layers = 2
+    c.num_envs = min(c.num_envs, 4)
+    c.env_steps_per_train_step = 1
+    c.updates_per_train_step = 1
+    c.num_train_steps = 200
+    c.replay_size = 8_000
+    c.uvd.density_window = 2_000
+    c.batch_size = 32
+    c.min_replay_size = 64
+    c.actor_burnin = 0
+    c.eval_every = 100
+    c.eval_episodes = 4
+    return c
+
+
+def variant(c: ml_collections.ConfigDict, arg: str | None) -> ml_collections.ConfigDict:
+    """Applies the variant named by the `:arg` of `--config file.py:arg`."""
+    arg = arg or ""
+    if arg not in VARIANTS:
+        raise ConfigError(f"config variant {arg!r} is not known; accepted: "
+                          f"{', '.join(repr(v) for v in VARIANTS)}{nearest(arg, VARIANTS)}")
+    return smoke(c) if arg == "smoke" else c
