@@ -58,5 +58,10 @@ class PointMass(Env):
         d = jnp.linalg.norm(jnp.asarray(achieved_goal) - jnp.asarray(desired_goal), axis=-1)
         return (d < self.distance_threshold).astype(jnp.float32)
 
+    def density_target(self, goal: jax.Array, obs: jax.Array) -> jax.Array:
+        """The goal's displacement from the current position, `goal - obs` (translation
+        invariant, as the authors' Fetch target `goal_xy - object_xy`)."""
+        return goal - obs
+
 
 register("PointMass", PointMass)

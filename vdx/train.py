@@ -110,16 +110,19 @@ class Trainer:
             flow = flows.init(flow_key, env.density_target_size, state_size + env.action_size,
                               num_layers=c.uvd.flow_layers, hidden_sizes=tuple(c.uvd.flow_hidden),
                               random_order=c.uvd.flow_random_order)
-            target_flow = flow
+            target_flow = jax.tree.map(jnp.copy, flow)  # own buffers (the state is donated)
             flow_opt = td3.set_learning_rate(self.flow_optimizer.init(flow.layers), hparams.flow_lr)
         env_state = jax.vmap(env.reset)(jax.random.split(env_key, c.num_envs))
         buffer = buffers.init(self._example_transition(), num_envs=c.num_envs,
                               capacity=c.replay_size, max_episode_length=env.episode_length)
         i32 = lambda v: jnp.asarray(v, jnp.int32)
-        return TrainState(ac=ac_state, flow=flow, target_flow=target_flow, flow_opt=flow_opt,
+        state = TrainState(ac=ac_state, flow=flow, target_flow=target_flow, flow_opt=flow_opt,
                           buffer=buffer, env_state=env_state, key=key, iteration=i32(0),
                           updates=i32(0), hparams=hparams, diverged=i32(0),
                           diverged_iteration=i32(-1), diverged_loss=i32(0))
+        # Every leaf its own buffer (targets start as copies, next_obs as obs, ...), so the whole
+        # state can be donated to the compiled chunk.
+        return jax.tree.map(jnp.copy, state)
 
     def _example_transition(self) -> dict:
         env = self.env

@@ -98,8 +98,9 @@ def init(ac: ActorCritic, key: jax.Array, state_size: int, action_size: int,
     critic = ac.critic.init(critic_key, state, action)["params"]
     actor_opt = set_learning_rate(ac.actor_optimizer.init(actor), actor_lr)
     critic_opt = set_learning_rate(ac.critic_optimizer.init(critic), critic_lr)
-    return ActorCriticState(actor=actor, critic=critic, target_actor=actor, target_critic=critic,
-                            actor_opt=actor_opt, critic_opt=critic_opt)
+    copy = lambda tree: jax.tree.map(jnp.copy, tree)  # own buffers, so the state can be donated
+    return ActorCriticState(actor=actor, critic=critic, target_actor=copy(actor),
+                            target_critic=copy(critic), actor_opt=actor_opt, critic_opt=critic_opt)
 
 
 def target_action(ac: ActorCritic, target_actor_params, next_state: jax.Array,

@@ -1,0 +1,278 @@
+"""Checkpoints of a run: the whole seed-stacked TrainState plus the config and the host loop state.
+
+All orbax calls of vdx live in this module. Layout of `<workdir>/checkpoints/<step>/`:
+
+    learner/  every TrainState leaf except the replay buffer: actor, twin critics, their targets
+              and optimiser states, flow, target flow and its optimiser state (UVD), env states,
+              PRNG keys (stored as `jax.random.key_data`, uint32), iteration / update counters,
+              per-seed hyper-parameters and the divergence flags
+    replay/   the replay buffer (the bulk of the bytes; `vdx.render` never reads it)
+    meta/     json: format, step, wall_seconds, metrics_lines (how many lines of metrics.jsonl
+              belong to this checkpoint), the config (dict) and which leaves are PRNG keys
+
+Writes are atomic: orbax writes a step into `<step>.orbax-checkpoint-tmp-*` and renames it when
+complete, so a kill during a save leaves a tmp directory that is never read. A step directory
+that is nevertheless unreadable (a partially copied or damaged one) is moved to
+`<workdir>/checkpoints.incomplete/` and the previous step is restored instead. The last
+`keep` checkpoints are kept.
+
+A checkpoint is only restored into a run of the same config: every field must match except
+`RESUMABLE_FIELDS` (fields that change how long the run goes, how often it measures or saves,
+and where it reports, never what is trained).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+import warnings
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+FORMAT = 1
+REPLAY_PREFIX = "buffer"  # TrainState field stored in the `replay` item
+
+# Config fields that may differ between a checkpoint and the run that resumes it. The metric
+# stream of the steps both runs share is bit-identical when only num_train_steps,
+# checkpoint_every, keep_checkpoints, wandb, devices or name change; eval_every and
+# eval_episodes change what is measured (and where chunks end), never what is trained.
+RESUMABLE_FIELDS = ("num_train_steps", "eval_every", "eval_episodes", "checkpoint_every",
+                    "keep_checkpoints", "wandb", "devices", "name")
+
+
+class CheckpointMismatch(ValueError):
+    """A checkpoint written by a different config (message lists the differing fields)."""
+
+
+# ------------------------------------------------------------------------------ config helpers
+def config_to_dict(config) -> dict:
+    """A plain json-normalised dict (tuples become lists) of a ConfigDict or dict."""
+    if isinstance(config, ml_collections.ConfigDict):
+        return json.loads(config.to_json_best_effort())
+    return json.loads(json.dumps(config))
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            out.update(_flatten(v, name + "."))
+        else:
+            out[name] = v
+    return out
+
+
+def config_differences(saved, current, ignore=RESUMABLE_FIELDS) -> list[str]:
+    """'field: saved -> current' for every field that differs, except `ignore` fields."""
+    a, b = _flatten(config_to_dict(saved)), _flatten(config_to_dict(current))
+    diffs = []
+    for name in sorted(set(a) | set(b)):
+        if name in ignore or name.split(".")[0] in ignore:
+            continue
+        va, vb = a.get(name, "<absent>"), b.get(name, "<absent>")
+        if va != vb:
+            diffs.append(f"{name}: {va!r} (checkpoint) vs {vb!r} (now)")
+    return diffs
+
+
+def check_compatible(saved, current, where: str = "the checkpoint") -> None:
+    """Raises CheckpointMismatch naming the differing fields."""
+    diffs = config_differences(saved, current)
+    if diffs:
+        shown = "; ".join(diffs[:6]) + (f"; and {len(diffs) - 6} more" if len(diffs) > 6 else "")
+        raise CheckpointMismatch(
+            f"{where} was written by a different config ({shown}); resume with the same config "
+            f"(only {', '.join(RESUMABLE_FIELDS)} may change) or choose another --workdir")
+
+
+# ------------------------------------------------------------------------------ pytree helpers
+def _is_key(x) -> bool:
+    return jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _path_parts(path) -> list[str]:
+    parts = jax.tree_util.keystr(path, simple=True, separator="/").split("/")
+    return [p for p in parts if p != ""]
+
+
+def _nest(flat: dict[tuple, Any]) -> dict:
+    out: dict = {}
+    for parts, value in flat.items():
+        node = out
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = value
+    return out
+
+
+def _get(nested: dict, parts) -> Any:
+    for p in parts:
+        nested = nested[p]
+    return nested
+
+
+def _split(tree) -> tuple[dict, dict, dict]:
+    """(learner nested dict, replay nested dict, {path: key impl}) of a pytree of arrays or
+    ShapeDtypeStructs; PRNG key leaves become their uint32 key data."""
+    learner, replay, key_impls = {}, {}, {}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        parts = tuple(_path_parts(path))
+        if _is_key(leaf):
+            key_impls["/".join(parts)] = str(jax.random.key_impl(leaf)) if isinstance(
+                leaf, jax.Array) else None
+            leaf = (jax.random.key_data(leaf) if isinstance(leaf, jax.Array)
+                    else jax.eval_shape(jax.random.key_data, leaf))
+        (replay if parts[0] == REPLAY_PREFIX else learner)[parts] = leaf
+    return _nest(learner), _nest(replay), key_impls
+
+
+def _abstract(tree, sharding) -> Any:
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), tree)
+
+
+def _join(abstract_state, learner: dict, replay: dict | None, key_impls: dict):
+    """The TrainState (structure of `abstract_state`) from restored nested dicts; leaves of a
+    missing `replay` stay as their ShapeDtypeStruct."""
+    leaves = []
+    flat, treedef = jax.tree_util.tree_flatten_with_path(abstract_state)
+    for path, leaf in flat:
+        parts = _path_parts(path)
+        source = replay if parts[0] == REPLAY_PREFIX else learner
+        if source is None:
+            leaves.append(leaf)
+            continue
+        value = _get(source, parts)
+        if _is_key(leaf):
+            impl = key_impls.get("/".join(parts)) or "threefry2x32"
+            value = jax.random.wrap_key_data(jnp.asarray(value), impl=impl)
+        leaves.append(value)
+    return jax.tree_util.tree_unflatten(treedef, leaves)
+
+
+# ------------------------------------------------------------------------------ the manager
+def _ocp():
+    import orbax.checkpoint as ocp  # imported lazily: orbax is slow to import
+    return ocp
+
+
+class Checkpointer:
+    """Saves and restores the seed-stacked TrainState of one run under `directory`."""
+
+    def __init__(self, directory: str | os.PathLike, keep: int = 3):
+        ocp = _ocp()
+        self.directory = os.path.abspath(os.fspath(directory))
+        options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True,
+                                               enable_async_checkpointing=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self._manager = ocp.CheckpointManager(self.directory, options=options,
+                                                  item_names=("learner", "replay", "meta"))
+
+    # ------------------------------------------------------------------ queries
+    def steps(self) -> list[int]:
+        """Steps of the finished step directories (tmp directories of interrupted saves are
+        never listed)."""
+        self._manager.reload()
+        return sorted(self._manager.all_steps())
+
+    def latest_step(self) -> int | None:
+        steps = self.steps()
+        return steps[-1] if steps else None
+
+    # ------------------------------------------------------------------ save
+    def save(self, step: int, state, *, config, wall_seconds: float, metrics_lines: int,
+             extra: dict | None = None) -> None:
+        """Saves `state` (seed-stacked TrainState) as step `step`; blocks until written, so the
+        caller may donate `state` afterwards."""
+        ocp = _ocp()
+        learner, replay, key_impls = _split(state)
+        meta = {"format": FORMAT, "step": int(step), "wall_seconds": float(wall_seconds),
+                "metrics_lines": int(metrics_lines), "config": config_to_dict(config),
+                "key_impls": key_impls, "saved_at": time.time(), **(extra or {})}
+        args = ocp.args.Composite(learner=ocp.args.StandardSave(learner),
+                                  replay=ocp.args.StandardSave(replay),
+                                  meta=ocp.args.JsonSave(meta))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self._manager.save(int(step), args=args, force=True)
+            self._manager.wait_until_finished()
+
+    # ------------------------------------------------------------------ restore
+    def restore_meta(self, step: int) -> dict:
+        ocp = _ocp()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return dict(self._manager.restore(
+                step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta)
+
+    def restore(self, abstract_state, step: int, *, replay: bool = True):
+        """(TrainState, meta) of `step`; `abstract_state` is `jax.eval_shape` of the seed-stacked
+        init. With `replay=False` the buffer is not read and stays abstract."""
+        ocp = _ocp()
+        sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+        learner, replay_tree, _ = _split(abstract_state)
+        items = {"learner": ocp.args.StandardRestore(_abstract(learner, sharding)),
+                 "meta": ocp.args.JsonRestore()}
+        if replay:
+            items["replay"] = ocp.args.StandardRestore(_abstract(replay_tree, sharding))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            out = self._manager.restore(step, args=ocp.args.Composite(**items))
+        meta = dict(out.meta)
+        if meta.get("step") != step:
+            raise ValueError(f"checkpoint {step} holds meta of step {meta.get('step')}")
+        state = _join(abstract_state, out.learner, out.replay if replay else None,
+                      meta.get("key_impls", {}))
+        return state, meta
+
+    def restore_latest(self, abstract_state, config=None, *, replay: bool = True,
+                       log=print):
+        """(TrainState, meta) of the newest readable checkpoint, or None if there is none.
+
+        With `config`, the checkpoint's config must match (CheckpointMismatch otherwise).
+        Unreadable step directories are moved to `<directory>.incomplete/` with a warning."""
+        for step in reversed(self.steps()):
+            try:
+                meta = self.restore_meta(step)
+            except Exception as e:  # noqa: BLE001 - any failure means an unusable checkpoint
+                self._quarantine(step, e, log)
+                continue
+            if config is not None:
+                check_compatible(meta.get("config", {}), config,
+                                 where=f"checkpoint {os.path.join(self.directory, str(step))}")
+            try:
+                return self.restore(abstract_state, step, replay=replay)
+            except Exception as e:  # noqa: BLE001
+                self._quarantine(step, e, log)
+        return None
+
+    def _quarantine(self, step: int, error: Exception, log) -> None:
+        source = os.path.join(self.directory, str(step))
+        target_dir = self.directory.rstrip("/") + ".incomplete"
+        os.makedirs(target_dir, exist_ok=True)
+        target = os.path.join(target_dir, f"{step}-{int(time.time())}")
+        shutil.move(source, target)
+        log(f"warning: checkpoint step {step} is unreadable ({type(error).__name__}: "
+            f"{str(error).splitlines()[0][:200] if str(error) else ''}); moved it to {target} "
+            f"and trying the previous one")
+        self._manager.reload()
+
+    def close(self) -> None:
+        self._manager.close()
+
+
+def tree_equal(a, b) -> bool:
+    """Bitwise equality of two pytrees (PRNG keys compared by their key data)."""
+    def data(x):
+        return np.asarray(jax.random.key_data(x) if _is_key(x) else x)
+    la, ta = jax.tree_util.tree_flatten(a)
+    lb, tb = jax.tree_util.tree_flatten(b)
+    return ta == tb and all(np.array_equal(data(x), data(y), equal_nan=True)
+                            for x, y in zip(la, lb))
