@@ -133,6 +133,30 @@ class CliffWalk(Env):
         close = jnp.abs(jnp.asarray(achieved_goal) - jnp.asarray(desired_goal)) < tol
         return jnp.all(close, axis=-1).astype(jnp.float32)
 
+    def density_target(self, goal: jax.Array, obs: jax.Array) -> jax.Array:
+        """The goal's displacement from the agent, `goal - obs` (as the Fetch target)."""
+        return goal - obs
+
+    def exact_evaluation(self, policy) -> dict:
+        """Exact success probabilities of the greedy deterministic `policy(obs, goal) -> action`
+        for the default goal, computed in JAX (so it runs inside the compiled evaluation):
+        `eval_exact_success` = P(reach the goal within episode_length steps from the start),
+        with the optimum and the cliff path's value for reference."""
+        goal = self.cell_to_coords(self.default_goal)
+        obs = jnp.asarray(all_cell_observations(self)).reshape(-1, 2)
+        moves = action_to_move(policy(obs, jnp.broadcast_to(goal, obs.shape)))  # (cells,)
+        P = jnp.asarray(_absorbing(transition_matrix(self), _goal_index(self, None)))
+        P_pi = P[jnp.arange(obs.shape[0]), moves]  # (cells, cells)
+        dist = jnp.zeros(obs.shape[0]).at[_index(self, *self.start)].set(1.0)
+        dist = jax.lax.fori_loop(0, self.episode_length, lambda _, d: d @ P_pi, dist)
+        report = _cached_report(self)
+        return {"eval_exact_success": dist[_goal_index(self, None)],
+                "eval_exact_optimum": jnp.float32(report.optimal_success),
+                "eval_exact_cliff_path": jnp.float32(report.cliff_path_success),
+                "eval_cliff_path_moves": jnp.mean(
+                    (moves.reshape(self.height, self.width)[1, :]
+                     == jnp.asarray(report.cliff_moves)[1, :]).astype(jnp.float32))}
+
     def render(self, state: State, cell_px: int = 16) -> np.ndarray:
         """RGB uint8 (height*cell_px, width*cell_px, 3): cliff black, start grey, goal green,
         agent a red disc; bottom row of the grid at the bottom of the image."""
@@ -295,6 +319,16 @@ def render_policy(moves: np.ndarray) -> str:
     """A text picture of a move table, top row first."""
     arrows = np.array([">", "<", "^", "v"])
     return "\n".join("".join(arrows[np.asarray(moves)[y]]) for y in reversed(range(len(moves))))
+
+
+_REPORTS: dict = {}
+
+
+def _cached_report(env: CliffWalk, gamma: float = 0.98) -> "SolverReport":
+    key = (env.width, env.height, env.slip, env.episode_length, gamma)
+    if key not in _REPORTS:
+        _REPORTS[key] = solver_report(env, gamma)
+    return _REPORTS[key]
 
 
 class SolverReport(NamedTuple):

@@ -109,6 +109,13 @@ class Env(abc.ABC):
     def _shapes(self) -> State:
         return jax.eval_shape(self.reset, jax.random.key(0))
 
+    def exact_evaluation(self, policy: Callable[[jax.Array, jax.Array], jax.Array]) -> dict:
+        """Metrics computed exactly (not sampled) from the deterministic `policy(obs, goal) ->
+        action`, traceable inside the compiled evaluation; the cliff walk's solver uses it.
+        Default: none."""
+        del policy
+        return {}
+
     def render(self, state: State) -> Any:
         """An RGB frame (H, W, 3) uint8 of one (unbatched) state; optional per env."""
         raise NotImplementedError(f"{type(self).__name__} cannot render")

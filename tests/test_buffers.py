@@ -146,6 +146,21 @@ def test_no_sample_crosses_episode_end_after_wraps(max_offset, distribution):
     assert s.offset[s.now["env"] == 2].max() == 2
 
 
+def test_final_offset_is_the_last_stored_transition_of_the_episode():
+    lengths = [[7], list(range(1, 13)), [3], [5, 20]]
+    n = 300
+    buf = build(n, lengths, rows=45, max_episode_length=20)
+    s = sample_future(buf, 3, 20_000, gamma=0.9, max_offset=None, offset_distribution="final")
+    check_futures(s, n, 20)
+    np.testing.assert_array_equal(s.offset, s.horizon - 1)
+    np.testing.assert_array_equal(s.weight, 1.0)
+    # a finished episode's final transition is its last step; an unfinished one's the newest
+    finished = s.now["step"] - s.now["t"] + s.now["ep_len"] <= n
+    last = np.where(finished, s.now["ep_len"] - 1, s.future["t"])
+    np.testing.assert_array_equal(s.future["t"], last)
+    assert finished.any() and (s.future["t"][finished] == s.now["ep_len"][finished] - 1).all()
+
+
 @pytest.mark.parametrize("num_steps,max_offset", [(50, None), (250, 10)])  # before full, wrapped
 def test_futures_near_head_never_point_to_unwritten_rows(num_steps, max_offset):
     # Episodes of 30..40 steps: the head is in the middle of in-progress episodes.

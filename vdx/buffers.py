@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-OFFSET_DISTRIBUTIONS = ("geometric", "uniform")
+OFFSET_DISTRIBUTIONS = ("geometric", "uniform", "final")
 
 
 @struct.dataclass
@@ -217,6 +217,7 @@ def sample_future(buffer: ReplayBuffer, key: jax.Array, batch_size: int, *, gamm
     - "geometric": P(j) ∝ gamma**j on [0, T), weight 1 (VDI form; the untruncated limit is the
       Geom(1 - gamma) of Algorithm 1). Inverse CDF j = floor(log(1 - u (1 - gamma**T)) / log gamma).
     - "uniform": j uniform on [0, T), weight gamma**j (the authors' UVD form).
+    - "final": j = T - 1, the last stored transition of t's episode, weight 1 (HER's "final").
 
     T is found by gathering the episode ids of rows t .. t + J - 1 (J = min(max_offset,
     max_episode_length), static) and counting the leading run equal to t's id that does not pass
@@ -246,13 +247,15 @@ def sample_future(buffer: ReplayBuffer, key: jax.Array, batch_size: int, *, gamm
     T = horizon.astype(jnp.float32)
     if offset_distribution == "geometric":  # inverse CDF of the truncated geometric
         offset = jnp.floor(jnp.log1p(-u * (1.0 - gamma ** T)) / math.log(gamma))
-    else:
+    elif offset_distribution == "uniform":
         offset = jnp.floor(u * T)
-    offset = jnp.clip(offset.astype(jnp.int32), 0, horizon - 1)  # float safety
-    if offset_distribution == "geometric":
-        weight = jnp.ones((batch_size,), jnp.float32)
     else:
+        offset = T - 1.0
+    offset = jnp.clip(offset.astype(jnp.int32), 0, horizon - 1)  # float safety
+    if offset_distribution == "uniform":
         weight = jnp.float32(gamma) ** offset.astype(jnp.float32)
+    else:
+        weight = jnp.ones((batch_size,), jnp.float32)
 
     future_t = (t + offset) % buffer.rows
     return FutureSample(now=_gather(buffer, t, b), future=_gather(buffer, future_t, b),

@@ -175,11 +175,9 @@ class Trainer:
         c, env = self.config, self.env
         sample_key, relabel_key, shuffle_key = jax.random.split(key, 3)
         if c.learner == "her":
-            if c.her.strategy == "future":
-                sample = buffers.sample_future(buffer, sample_key, c.batch_size, gamma=c.gamma,
-                                               max_offset=None, offset_distribution="uniform")
-            else:
-                sample = buffers.sample_final(buffer, sample_key, c.batch_size)
+            sample = buffers.sample_future(
+                buffer, sample_key, c.batch_size, gamma=c.gamma, max_offset=None,
+                offset_distribution="uniform" if c.her.strategy == "future" else "final")
             batch = sample.now
             goal = her.relabel(relabel_key, batch["desired_goal"],
                                sample.future["next_achieved_goal"], c.her.relabel_probability)
@@ -339,6 +337,8 @@ class Trainer:
         if env.goal_size:
             metrics["eval_success_any"] = jnp.mean(reached)
             metrics["eval_success_final"] = jnp.mean(final.success)
+        metrics.update(env.exact_evaluation(
+            lambda obs, goal: self.ac.policy(state.ac.actor, goal_state(obs, goal))))
         return metrics
 
 

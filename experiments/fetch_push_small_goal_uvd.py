@@ -1,0 +1,10 @@
+"""Fetch push_small_goal with TD3+UVD, the authors' settings (vdx/presets.py:fetch; Figure 2).
+
+python -m vdx.run --config experiments/fetch_push_small_goal_uvd.py[:smoke]
+"""
+from vdx.config import variant
+from vdx.presets import fetch
+
+
+def get_config(arg=None):
+    return variant(fetch("push_small_goal", "uvd"), arg)

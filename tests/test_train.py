@@ -1,0 +1,111 @@
+"""The scanned train_step: seeds vmapped independently, one compile, divergence freeze, counters."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vdx import config as vconfig
+from vdx import presets, train
+
+
+def small_config(learner="uvd", env="PointMass"):
+    c = vconfig.smoke(presets.pointmass(learner))
+    c.env_name = env
+    c.min_replay_size = 32
+    c.actor_burnin = 0
+    c.policy_delay = 1
+    return c
+
+
+@pytest.fixture(scope="module", params=["her", "uvd"])
+def trainer_and_sweep(request):
+    c = small_config(request.param)
+    c.num_seeds = 2
+    trainer = train.make_train(c)
+    keys = jax.random.split(jax.random.key(7), 2)
+    init = jax.jit(jax.vmap(trainer.init))
+    state = init(keys, train.stacked_hparams(c))
+    chunk = trainer.sweep_chunk(40)
+    state, metrics = chunk(state)
+    traces_after_first_call = dict(trainer.trace_counts)
+    state, metrics2 = chunk(state)
+    assert trainer.trace_counts == traces_after_first_call  # the second call did not retrace
+    return trainer, c, keys, state, (metrics, metrics2), traces_after_first_call
+
+
+def test_seed_sweep_equals_each_seed_alone(trainer_and_sweep):
+    trainer, c, keys, swept, _, _ = trainer_and_sweep
+    one = jax.jit(lambda s: trainer.train_chunk(s, 40))
+    for i in range(2):
+        state = jax.jit(trainer.init)(keys[i])
+        state, _ = one(state)
+        state, _ = one(state)
+        alone = jax.tree.leaves(state.ac.actor) + jax.tree.leaves(state.ac.critic)
+        in_sweep = jax.tree.leaves(jax.tree.map(lambda x: x[i], swept.ac.actor)) + \
+            jax.tree.leaves(jax.tree.map(lambda x: x[i], swept.ac.critic))
+        for a, b in zip(alone, in_sweep):
+            np.testing.assert_allclose(a, b, rtol=2e-4, atol=2e-5)
+    # different seeds learned different parameters
+    leaf = jax.tree.leaves(swept.ac.actor)[0]
+    assert not np.allclose(leaf[0], leaf[1])
+
+
+def test_chunk_compiles_once_and_counts(trainer_and_sweep):
+    _, c, _, state, (metrics, _), traces = trainer_and_sweep
+    # train_step was traced once for the whole sweep chunk (scan body), and the second call of
+    # the chunk neither retraced nor recompiled (checked in the fixture)
+    assert traces["train_step"] == 1
+    assert metrics["critic_loss"].shape == (2, 40)  # one device call returned all 40 steps
+    np.testing.assert_array_equal(state.iteration, [80, 80])
+    # updates start once the buffer holds min_replay_size transitions (4 envs x 8 steps = 32)
+    first_update_step = c.min_replay_size // c.num_envs
+    assert int(state.updates[0]) == 80 - first_update_step + 1
+    assert np.all(np.isfinite(np.asarray(metrics["critic_loss"])))
+
+
+def test_learning_rate_and_noise_are_sweepable_leaves():
+    c = small_config("uvd")
+    c.num_seeds = 3
+    c.sweep.critic_lr = [1e-4, 1e-3, 1e-2]
+    c.sweep.exploration_noise = [0.0, 0.1, 1.0]
+    vconfig.validate(c)
+    trainer = train.make_train(c)
+    state = jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.key(0), 3),
+                                            train.stacked_hparams(c))
+    np.testing.assert_allclose(state.hparams.critic_lr, [1e-4, 1e-3, 1e-2], rtol=1e-6)
+    np.testing.assert_allclose(state.ac.critic_opt.hyperparams["learning_rate"],
+                               [1e-4, 1e-3, 1e-2], rtol=1e-6)
+    state, _ = trainer.sweep_chunk(20)(state)
+    # noise 0 explores with the deterministic policy: actions in the buffer equal the policy's
+    actions = np.asarray(state.buffer.data["action"][:, :20])
+    spread = [np.std(actions[i]) for i in range(3)]
+    assert spread[0] < spread[1] < spread[2]
+
+
+def test_divergent_seed_is_frozen_and_reported_while_the_other_learns():
+    c = small_config("td3")
+    c.num_seeds = 2
+    c.sweep.critic_lr = [1e-3, 1e30]
+    trainer = train.make_train(c)
+    state = jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.key(1), 2),
+                                            train.stacked_hparams(c))
+    state, metrics = trainer.sweep_chunk(60)(state)
+    assert int(state.diverged[1]) == 1 and int(state.diverged[0]) == 0
+    assert train.DIVERGED_LOSSES[int(state.diverged_loss[1])] in ("critic_loss", "actor_loss",
+                                                                  "parameters")
+    assert 0 < int(state.diverged_iteration[1]) < 60
+    for leaf in jax.tree.leaves(state.ac):  # the frozen seed's learner stays finite
+        assert np.all(np.isfinite(np.asarray(leaf[1])))
+    assert np.all(np.isfinite(np.asarray(metrics["critic_loss"][0])))
+    # the healthy seed kept updating; the frozen one stopped counting updates
+    assert int(state.updates[0]) > int(state.updates[1])
+
+
+def test_evaluation_reports_both_success_definitions():
+    c = small_config("her")
+    trainer = train.make_train(c)
+    state = jax.jit(trainer.init)(jax.random.key(0))
+    metrics = jax.jit(trainer.evaluate)(state, jax.random.key(1))
+    assert set(metrics) >= {"eval_return", "eval_success_any", "eval_success_final"}
+    assert float(metrics["eval_success_any"]) >= float(metrics["eval_success_final"])
