@@ -15,7 +15,8 @@ Dynamics (independent of the goal, so HER may relabel goals):
   `episode_length` steps. The goal cell is not absorbing in the env (the agent stays on the
   bottom-right goal by pushing into the wall).
 
-obs = achieved_goal = (x / (width-1), y / (height-1)); desired_goal = the goal cell in the same
+achieved_goal = (x / (width-1), y / (height-1)) and obs the same coordinates, or a one-hot of the
+cell (`observation="onehot"`, a tabular input); desired_goal = the goal cell in the same
 coordinates. Success: the cells coincide; reward -1 / 0.
 
 The solver (numpy, host side) computes exact transition probabilities of the same model:
@@ -62,13 +63,17 @@ class CliffWalk(Env):
     """The Figure 1 grid world. `data` is the agent cell (x, y) int32."""
 
     def __init__(self, width: int = 6, height: int = 3, slip: float = 0.25,
-                 episode_length: int = 27, goal_mode: str = "fixed"):
+                 episode_length: int = 27, goal_mode: str = "fixed",
+                 observation: str = "coordinates"):
         if width < 3 or height < 2:
             raise ValueError(f"CliffWalk needs width >= 3 and height >= 2, got {width}x{height}")
         if not 0.0 <= slip <= 1.0:
             raise ValueError(f"slip={slip} must lie in [0, 1]")
         if goal_mode not in ("fixed", "random"):
             raise ValueError(f"goal_mode={goal_mode!r}; accepted: 'fixed', 'random'")
+        if observation not in ("coordinates", "onehot"):
+            raise ValueError(f"observation={observation!r}; accepted: 'coordinates', 'onehot'")
+        self.observation = observation
         self.width, self.height = int(width), int(height)
         self.slip = float(slip)
         self.episode_length = int(episode_length)
@@ -96,6 +101,20 @@ class CliffWalk(Env):
     def action_size(self) -> int:
         return 2
 
+    def observe(self, cell: jax.Array) -> jax.Array:
+        """obs of a cell: its coordinates (2-D), or a one-hot of the cell index (width*height-D,
+        `observation="onehot"`: a tabular input, as in the paper's grid world)."""
+        coords = self.cell_to_coords(cell)
+        if self.observation == "coordinates":
+            return coords
+        index = cell[..., 1] * self.width + cell[..., 0]
+        return jax.nn.one_hot(index, self.width * self.height, dtype=jnp.float32)
+
+    def obs_to_coords(self, obs: jax.Array) -> jax.Array:
+        if self.observation == "coordinates":
+            return obs
+        return obs @ jnp.asarray(all_cell_observations_coords(self).reshape(-1, 2))
+
     # ---- API --------------------------------------------------------------------------------
     def reset(self, key: jax.Array) -> State:
         key, goal_key = jax.random.split(key)
@@ -105,9 +124,9 @@ class CliffWalk(Env):
         else:
             idx = jax.random.randint(goal_key, (), 0, len(self._goal_cells))
             goal = jnp.asarray(self._goal_cells)[idx]
-        obs = self.cell_to_coords(pos)
+        ag = self.cell_to_coords(pos)
         dg = self.cell_to_coords(goal)
-        return make_state(pos, obs, obs, dg, key, success=self.is_success(obs, dg))
+        return make_state(pos, self.observe(pos), ag, dg, key, success=self.is_success(ag, dg))
 
     def step(self, state: State, action: jax.Array) -> State:
         key, slip_key, move_key = jax.random.split(state.key, 3)
@@ -120,12 +139,12 @@ class CliffWalk(Env):
         moved = jnp.clip(moved, 0, jnp.asarray([self.width - 1, self.height - 1], jnp.int32))
         in_cliff = (pos[1] == 0) & (pos[0] > 0) & (pos[0] < self.width - 1)
         new_pos = jnp.where(in_cliff, pos, moved).astype(jnp.int32)
-        obs = self.cell_to_coords(new_pos)
+        ag = self.cell_to_coords(new_pos)
         step_count = state.step_count + 1
-        success = self.is_success(obs, state.desired_goal)
+        success = self.is_success(ag, state.desired_goal)
         done = (step_count >= self.episode_length).astype(jnp.float32)
-        return make_state(new_pos, obs, obs, state.desired_goal, key,
-                          reward=self.compute_reward(obs, state.desired_goal), done=done,
+        return make_state(new_pos, self.observe(new_pos), ag, state.desired_goal, key,
+                          reward=self.compute_reward(ag, state.desired_goal), done=done,
                           terminated=0.0, success=success, step_count=step_count)
 
     def is_success(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
@@ -134,8 +153,8 @@ class CliffWalk(Env):
         return jnp.all(close, axis=-1).astype(jnp.float32)
 
     def density_target(self, goal: jax.Array, obs: jax.Array) -> jax.Array:
-        """The goal's displacement from the agent, `goal - obs` (as the Fetch target)."""
-        return goal - obs
+        """The goal's displacement from the agent, `goal - coords(obs)` (as the Fetch target)."""
+        return goal - self.obs_to_coords(obs)
 
     def exact_evaluation(self, policy) -> dict:
         """Exact success probabilities of the greedy deterministic `policy(obs, goal) -> action`
@@ -143,8 +162,8 @@ class CliffWalk(Env):
         `eval_exact_success` = P(reach the goal within episode_length steps from the start),
         with the optimum and the cliff path's value for reference."""
         goal = self.cell_to_coords(self.default_goal)
-        obs = jnp.asarray(all_cell_observations(self)).reshape(-1, 2)
-        moves = action_to_move(policy(obs, jnp.broadcast_to(goal, obs.shape)))  # (cells,)
+        obs = jnp.asarray(all_cell_observations(self)).reshape(self.width * self.height, -1)
+        moves = action_to_move(policy(obs, jnp.broadcast_to(goal, (obs.shape[0], 2))))
         P = jnp.asarray(_absorbing(transition_matrix(self), _goal_index(self, None)))
         P_pi = P[jnp.arange(obs.shape[0]), moves]  # (cells, cells)
         dist = jnp.zeros(obs.shape[0]).at[_index(self, *self.start)].set(1.0)
@@ -299,11 +318,18 @@ def cliff_path_policy(env: CliffWalk):
     return moves, success_probability(env, moves)
 
 
-def all_cell_observations(env: CliffWalk) -> np.ndarray:
-    """Observations (height, width, 2) float32 of every cell, indexed [y, x]."""
+def all_cell_observations_coords(env: CliffWalk) -> np.ndarray:
+    """Coordinates (height, width, 2) float32 of every cell, indexed [y, x]."""
     ys, xs = np.mgrid[0:env.height, 0:env.width]
     cells = np.stack([xs, ys], -1).astype(np.float32)
     return cells / env._scale
+
+
+def all_cell_observations(env: CliffWalk) -> np.ndarray:
+    """Observations (height, width, obs_size) float32 of every cell, indexed [y, x]."""
+    if env.observation == "coordinates":
+        return all_cell_observations_coords(env)
+    return np.eye(env.width * env.height, dtype=np.float32).reshape(env.height, env.width, -1)
 
 
 def policy_moves_from_actions(env: CliffWalk, actions) -> np.ndarray:

@@ -88,9 +88,6 @@ __all__ = [
 
 _LEAKY_SLOPE = 0.01  # torch.nn.LeakyReLU default
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
-# init runs once; its many small outputs make XLA's optimised CPU codegen slow to compile
-# (seconds), while the result (RNG bits times a constant) is the same at any level.
-_FAST_COMPILE = {"xla_backend_optimization_level": 0}
 
 
 @flax.struct.dataclass
@@ -139,13 +136,7 @@ def init(
     if num_layers < 1:
         raise ValueError(f"num_layers must be >= 1, got num_layers={num_layers}")
     hidden_sizes = tuple(int(h) for h in hidden_sizes)
-    args = (x_dim, context_dim, num_layers, hidden_sizes, bool(random_order))
-    try:  # eager or under vmap: one jitted, fast-to-compile call
-        return _init_jit(key, *args)
-    except ValueError as err:  # inside another jit, where compiler_options are refused: trace inline
-        if "compiler_options" not in str(err):
-            raise
-        return _init_impl(key, *args)
+    return _init_impl(key, x_dim, context_dim, num_layers, hidden_sizes, bool(random_order))
 
 
 def _init_impl(key, x_dim, context_dim, num_layers, hidden_sizes, random_order) -> FlowParams:
@@ -171,11 +162,6 @@ def _init_impl(key, x_dim, context_dim, num_layers, hidden_sizes, random_order) 
         layers.append(mlp)
     masks = _make_masks(key_masks, x_dim, num_layers, random_order)
     return FlowParams(layers=layers, masks=masks)
-
-
-# Called eagerly (or vmapped), init is jitted: eager dispatch would compile every small slice / RNG
-# op on its own. compiler_options are only allowed on a top-level jit, hence the fallback in init.
-_init_jit = jax.jit(_init_impl, static_argnums=(1, 2, 3, 4, 5), compiler_options=_FAST_COMPILE)
 
 
 # --------------------------------------------------------------------------- core
