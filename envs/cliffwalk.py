@@ -157,24 +157,26 @@ class CliffWalk(Env):
         return goal - self.obs_to_coords(obs)
 
     def exact_evaluation(self, policy) -> dict:
-        """Exact success probabilities of the greedy deterministic `policy(obs, goal) -> action`
-        for the default goal, computed in JAX (so it runs inside the compiled evaluation):
-        `eval_exact_success` = P(reach the goal within episode_length steps from the start),
-        with the optimum and the cliff path's value for reference."""
-        goal = self.cell_to_coords(self.default_goal)
-        obs = jnp.asarray(all_cell_observations(self)).reshape(self.width * self.height, -1)
-        moves = action_to_move(policy(obs, jnp.broadcast_to(goal, (obs.shape[0], 2))))
+        """Exact success probability, for the default goal, of the learned deterministic policy
+        (`eval_exact_success`: the actor's action at every cell mapped to its move), computed in
+        JAX inside the compiled evaluation: P(reach the goal within episode_length steps from the
+        start), first passage. The optimum and the cliff path's value come along for reference,
+        and `eval_cliff_path_moves` is the fraction of cells of the row above the cliff where the
+        policy walks the cliff path."""
+        cells = self.width * self.height
+        goal = jnp.broadcast_to(self.cell_to_coords(self.default_goal), (cells, 2))
+        obs = jnp.asarray(all_cell_observations(self)).reshape(cells, -1)
+        moves = action_to_move(policy(obs, goal))
         P = jnp.asarray(_absorbing(transition_matrix(self), _goal_index(self, None)))
-        P_pi = P[jnp.arange(obs.shape[0]), moves]  # (cells, cells)
-        dist = jnp.zeros(obs.shape[0]).at[_index(self, *self.start)].set(1.0)
-        dist = jax.lax.fori_loop(0, self.episode_length, lambda _, d: d @ P_pi, dist)
+        P_pi = P[jnp.arange(cells), moves]  # (cells, cells)
+        start = jnp.zeros(cells).at[_index(self, *self.start)].set(1.0)
+        dist = jax.lax.fori_loop(0, self.episode_length, lambda _, d: d @ P_pi, start)
         report = _cached_report(self)
+        on_cliff_row = moves.reshape(self.height, self.width)[1, :] == report.cliff_moves[1, :]
         return {"eval_exact_success": dist[_goal_index(self, None)],
                 "eval_exact_optimum": jnp.float32(report.optimal_success),
                 "eval_exact_cliff_path": jnp.float32(report.cliff_path_success),
-                "eval_cliff_path_moves": jnp.mean(
-                    (moves.reshape(self.height, self.width)[1, :]
-                     == jnp.asarray(report.cliff_moves)[1, :]).astype(jnp.float32))}
+                "eval_cliff_path_moves": jnp.mean(on_cliff_row.astype(jnp.float32))}
 
     def render(self, state: State, cell_px: int = 16) -> np.ndarray:
         """RGB uint8 (height*cell_px, width*cell_px, 3): cliff black, start grey, goal green,
