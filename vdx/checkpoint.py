@@ -124,6 +124,8 @@ def _split(tree) -> tuple[dict, dict, dict]:
     learner, replay, key_impls = {}, {}, {}
     for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
         parts = tuple(_path_parts(path))
+        if _size(leaf) == 0:  # orbax refuses empty arrays (MJX data has some); rebuilt on restore
+            continue
         if _is_key(leaf):
             key_impls["/".join(parts)] = str(jax.random.key_impl(leaf)) if isinstance(
                 leaf, jax.Array) else None
@@ -131,6 +133,10 @@ def _split(tree) -> tuple[dict, dict, dict]:
                     else jax.eval_shape(jax.random.key_data, leaf))
         (replay if parts[0] == REPLAY_PREFIX else learner)[parts] = leaf
     return _nest(learner), _nest(replay), key_impls
+
+
+def _size(leaf) -> int:
+    return int(np.prod(leaf.shape, dtype=np.int64))
 
 
 def _abstract(tree, sharding) -> Any:
@@ -148,7 +154,12 @@ def _join(abstract_state, learner: dict, replay: dict | None, key_impls: dict):
         if source is None:
             leaves.append(leaf)
             continue
-        value = _get(source, parts)
+        if _size(leaf) == 0:
+            value = jnp.zeros(jax.eval_shape(jax.random.key_data, leaf).shape, jnp.uint32) \
+                if _is_key(leaf) else jnp.zeros(leaf.shape, leaf.dtype)
+            value = jax.device_put(value, jax.devices()[0])
+        else:
+            value = _get(source, parts)
         if _is_key(leaf):
             impl = key_impls.get("/".join(parts)) or "threefry2x32"
             value = jax.random.wrap_key_data(jnp.asarray(value), impl=impl)
@@ -165,11 +176,16 @@ def _ocp():
 class Checkpointer:
     """Saves and restores the seed-stacked TrainState of one run under `directory`."""
 
-    def __init__(self, directory: str | os.PathLike, keep: int = 3):
+    def __init__(self, directory: str | os.PathLike, keep: int = 3, *, read_only: bool = False):
+        """`read_only` (e.g. vdx.render next to a live run): never deletes, moves or writes."""
         ocp = _ocp()
         self.directory = os.path.abspath(os.fspath(directory))
-        options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True,
-                                               enable_async_checkpointing=False)
+        self.read_only = read_only
+        # cleanup_tmp_directories: the tmp dirs of saves killed midway are removed on open.
+        options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=not read_only,
+                                               enable_async_checkpointing=False,
+                                               cleanup_tmp_directories=not read_only,
+                                               read_only=read_only)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             self._manager = ocp.CheckpointManager(self.directory, options=options,
@@ -237,7 +253,8 @@ class Checkpointer:
         """(TrainState, meta) of the newest readable checkpoint, or None if there is none.
 
         With `config`, the checkpoint's config must match (CheckpointMismatch otherwise).
-        Unreadable step directories are moved to `<directory>.incomplete/` with a warning."""
+        Unreadable step directories are moved to `<directory>.incomplete/` with a warning
+        (skipped, not moved, when read-only)."""
         for step in reversed(self.steps()):
             try:
                 meta = self.restore_meta(step)
@@ -255,6 +272,10 @@ class Checkpointer:
 
     def _quarantine(self, step: int, error: Exception, log) -> None:
         source = os.path.join(self.directory, str(step))
+        if self.read_only:
+            log(f"warning: checkpoint step {step} is unreadable ({type(error).__name__}); "
+                f"trying the previous one")
+            return
         target_dir = self.directory.rstrip("/") + ".incomplete"
         os.makedirs(target_dir, exist_ok=True)
         target = os.path.join(target_dir, f"{step}-{int(time.time())}")

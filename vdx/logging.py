@@ -121,16 +121,28 @@ class RunLog:
         self.lines = count_lines(self.path)
         self._file = open(self.path, "a")
         self._tb = None
-        if tensorboard:
-            from tensorboardX import SummaryWriter
-            had_events = any(n.startswith("events.out.tfevents") for n in os.listdir(workdir))
-            purge = resume_env_steps if (resume_env_steps or had_events) else None
-            self._tb = SummaryWriter(logdir=workdir, purge_step=purge, flush_secs=30)
+        self._tensorboard = tensorboard
+        self._resume_env_steps = resume_env_steps
+        self._config, self._console = config, console
         self._wandb = None
-        if config.get("wandb", False):
-            self._wandb = _start_wandb(workdir, config, console)
+        self._started = False
+
+    def _start(self) -> None:
+        """Opens the event file (and wandb) at the first record, so re-running a finished run
+        adds no empty event files."""
+        self._started = True
+        if self._tensorboard:
+            from tensorboardX import SummaryWriter
+            had_events = any(n.startswith("events.out.tfevents")
+                             for n in os.listdir(self.workdir))
+            purge = self._resume_env_steps if (self._resume_env_steps or had_events) else None
+            self._tb = SummaryWriter(logdir=self.workdir, purge_step=purge, flush_secs=30)
+        if self._config.get("wandb", False):
+            self._wandb = _start_wandb(self.workdir, self._config, self._console)
 
     def log(self, rec: dict) -> None:
+        if not self._started:
+            self._start()
         self._file.write(json.dumps(rec, sort_keys=False) + "\n")
         self._file.flush()
         os.fsync(self._file.fileno())

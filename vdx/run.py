@@ -219,6 +219,14 @@ def _set_free_form(config, group: str, name: str, raw: str) -> None:
 
 
 def _explain_bad_value(message: str, config_spec: str | None) -> str:
+    if message.startswith("flag --config=") or message.startswith("flag --config "):
+        # the config file itself failed (get_config raised): its last traceback line says why
+        lines = [line.strip() for line in message.splitlines() if line.strip()]
+        last = lines[-1] if lines else message
+        for prefix in ("vdx.config.ConfigError: ", "ConfigError: "):
+            if last.startswith(prefix):
+                return f"--config={config_spec}: {last[len(prefix):]}"
+        return f"--config={config_spec}: get_config failed: {last}"
     # absl: "flag --config.num_seeds=abc: invalid literal for int() with base 10: 'abc'"
     m = re.match(r"flag --config\.([\w.]+)=(.*?): (.*)", message)
     if not m:

@@ -1,0 +1,60 @@
+"""Every experiment config in experiments/ loads (full and smoke) and its smoke variant trains to
+completion through the CLI. Parametrised over the folder: a new config is covered as it lands."""
+
+from __future__ import annotations
+
+import glob
+import os
+
+import pytest
+from conftest import REPO, run_cli
+
+from vdx import config as config_lib
+from vdx import logging as log_lib
+from vdx import run
+
+CONFIGS = sorted(os.path.relpath(p, REPO)
+                 for p in glob.glob(os.path.join(REPO, "experiments", "*.py"))
+                 if not os.path.basename(p).startswith("_"))
+
+
+@pytest.mark.parametrize("path", CONFIGS)
+@pytest.mark.parametrize("variant", ["", "smoke"])
+def test_config_loads_and_validates(path, variant):
+    spec = os.path.join(REPO, path) + (f":{variant}" if variant else "")
+    config, workdir, _ = run.parse_args(["--config", spec])
+    config_lib.validate(config)
+    assert config.name, f"{path} sets no config.name"
+    assert workdir.startswith(os.path.join("runs", config.name) + os.sep)
+    assert config.is_locked
+    run._make_env(config)  # the env exists and accepts env_kwargs
+
+
+def _first_of_its_env(path: str) -> bool:
+    env = lambda p: run.parse_args(["--config", os.path.join(REPO, p)])[0].env_name
+    return next(p for p in CONFIGS if env(p) == env(path)) == path
+
+
+@pytest.mark.parametrize("path", CONFIGS)
+def test_smoke_variant_trains(path, tmp_path):
+    workdir = str(tmp_path / "run")
+    # fast_compile: XLA:CPU optimisation off (compiles ~3x faster); this checks that the config
+    # trains end to end, not how fast
+    proc = run_cli("vdx.run", "--config", f"{path}:smoke", "--workdir", workdir, timeout=300,
+                   fast_compile=True)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    config = log_lib.read_config(workdir)
+    records = log_lib.read_metrics(workdir)
+    assert records[-1]["step"] == config.num_train_steps
+    assert records[-1]["seeds"] == config.num_seeds  # no seed diverged
+    assert "vdx.run: finished:" in proc.stdout
+    if _first_of_its_env(path):  # vdx.render, once per env: a strip / video, or a clear refusal
+        rendered = run_cli("vdx.render", workdir, "--out", str(tmp_path / "episode.mp4"))
+        if config.env_name == "CliffWalk":  # always renders (an image strip)
+            assert rendered.returncode == 0, rendered.stderr[-3000:]
+        if rendered.returncode == 0:
+            out = rendered.stdout.strip().splitlines()[-1]
+            assert os.path.getsize(out) > 1000 and out.startswith(str(tmp_path))
+        else:
+            assert rendered.returncode == 2, rendered.stderr[-3000:]
+            assert "cannot render" in rendered.stderr or "failed to render" in rendered.stderr

@@ -1,0 +1,294 @@
+"""The runner (`python -m vdx.run`), its logs, plot and render, on a tiny CliffWalk config (CPU).
+
+One uninterrupted 2-seed run through the real CLI (a subprocess) is shared by the module; the
+resume and divergence runs call `vdx.run.main` in-process (same compiled programs, loaded from
+the persistent compilation cache of conftest.py). Validation errors never compile anything.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import textwrap
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from conftest import run_cli, shared_once
+
+from vdx import checkpoint as ckpt_lib
+from vdx import logging as log_lib
+from vdx import run
+
+TINY = textwrap.dedent("""
+    from vdx import config as C
+
+    def get_config(arg=None):
+        c = C.base_config()
+        c.name = "tiny"
+        c.env_name = "CliffWalk"
+        c.learner = "td3"
+        c.num_seeds = 2
+        c.num_envs = 2
+        c.replay_size = 2000
+        c.min_replay_size = 64
+        c.batch_size = 32
+        c.actor_hidden = (32, 32)
+        c.critic_hidden = (32, 32)
+        c.actor_burnin = 10
+        c.uvd.density_window = 500
+        c.eval_every = 25
+        c.num_train_steps = 100
+        c.eval_episodes = 4
+        return c
+    """)
+STEPS = [0, 25, 50, 75, 100]
+
+
+def _strip_timing(records):
+    return [{k: v for k, v in r.items() if k not in log_lib.TIMING_FIELDS} for r in records]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cfg") / "tiny.py"
+    path.write_text(TINY)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def full_run(tiny, tmp_path_factory):
+    """The uninterrupted 4-chunk run, through the CLI (once per session, also under xdist)."""
+    def make(directory):
+        workdir = os.path.join(directory, "full")
+        proc = run_cli("vdx.run", "--config", tiny, "--workdir", workdir)
+        return {"returncode": proc.returncode, "stdout": proc.stdout, "stderr": proc.stderr,
+                "workdir": workdir}
+    result = shared_once(tmp_path_factory, "vdx_run_full", make)
+    return SimpleNamespace(**result), result["workdir"]
+
+
+# ------------------------------------------------------------------------------ end to end
+def test_cli_run_writes_workdir(full_run):
+    proc, workdir = full_run
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    last = proc.stdout.strip().splitlines()[-1]
+    assert last.startswith("vdx.run: finished: 100 train steps (200 env steps"), last
+    assert "matmul precision highest" in proc.stdout
+    names = set(os.listdir(workdir))
+    assert {"config.json", "metrics.jsonl", "checkpoints"} <= names
+    assert any(n.startswith("events.out.tfevents") for n in names)
+    # keep_checkpoints=3: the last three evaluations' checkpoints
+    assert sorted(int(n) for n in os.listdir(os.path.join(workdir, "checkpoints"))) == [50, 75, 100]
+    assert json.load(open(os.path.join(workdir, "config.json")))["num_seeds"] == 2
+
+
+def test_metrics_jsonl_parses(full_run):
+    _, workdir = full_run
+    records = log_lib.read_metrics(workdir)
+    assert [r["step"] for r in records] == STEPS
+    assert [r["env_steps"] for r in records] == [2 * s for s in STEPS]  # num_envs = 2
+    for r in records:
+        for field in ("gradient_updates", "wall_seconds", "steps_per_second", "diverged/seeds",
+                      "eval_success_any", "eval_success_final", "eval_return"):
+            assert field in r
+        assert len(r["eval_return/seeds"]) == 2
+        assert r["eval_return"] == pytest.approx(np.mean(r["eval_return/seeds"]))
+    last = records[-1]
+    assert last["gradient_updates"] > 0 and last["diverged/seeds"] == [0, 0]
+    assert math.isfinite(last["critic_loss"]) and len(last["critic_loss/seeds"]) == 2
+    assert records[0]["steps_per_second"] is None and "critic_loss" not in records[0]
+
+
+def test_tensorboard_events_parse(full_run):
+    _, workdir = full_run
+    scalars = log_lib.read_event_scalars(workdir)
+    assert [s for s, _ in scalars["eval/success_any"]] == [2 * s for s in STEPS]
+    records = log_lib.read_metrics(workdir)
+    assert [v for _, v in scalars["eval/return"]] == pytest.approx(
+        [r["eval_return"] for r in records])
+    assert "train/critic_loss" in scalars
+
+
+def test_resume_matches_uninterrupted(full_run, tiny, tmp_path, monkeypatch):
+    """Interrupted after the 3rd evaluation (its checkpoint not yet written), a kill during a
+    later save simulated, then resumed by the same command: metrics equal the uninterrupted
+    run's, line for line."""
+    _, full_dir = full_run
+    workdir = str(tmp_path / "resumed")
+    argv = ["--config", tiny, "--workdir", workdir]
+
+    from vdx import train
+    original = train.Trainer.sweep_chunk
+    calls = {"n": 0}
+
+    def interrupting(self, num_steps):
+        fn = original(self, num_steps)
+
+        def chunk(state):
+            calls["n"] += 1
+            if calls["n"] == 4:
+                raise KeyboardInterrupt
+            return fn(state)
+        return chunk
+
+    monkeypatch.setattr(train.Trainer, "sweep_chunk", interrupting)
+    # checkpoint_every may change on resume; 50 leaves step 75's line without a checkpoint
+    assert run.main(argv + ["--config.checkpoint_every=50"], progress=False) == run.EXIT_INTERRUPTED
+    monkeypatch.undo()
+    assert [r["step"] for r in log_lib.read_metrics(workdir)] == [0, 25, 50, 75]
+    ckpt_dir = os.path.join(workdir, "checkpoints")
+    assert sorted(os.listdir(ckpt_dir)) == ["50"]
+    # what a kill during later saves leaves behind: a tmp dir and a partially written step dir
+    os.makedirs(os.path.join(ckpt_dir, "75.orbax-checkpoint-tmp-1234", "learner"))
+    os.makedirs(os.path.join(ckpt_dir, "75", "learner"))
+    open(os.path.join(ckpt_dir, "75", "learner", "_METADATA"), "w").write("{trunc")
+    with open(os.path.join(workdir, "metrics.jsonl"), "a") as f:
+        f.write('{"step": 100, "env_st')  # a torn line
+
+    assert run.main(argv, progress=False) == run.EXIT_OK
+    resumed = log_lib.read_metrics(workdir)
+    full = log_lib.read_metrics(full_dir)
+    assert [r["step"] for r in resumed] == STEPS
+    assert _strip_timing(resumed) == _strip_timing(full)
+    assert os.listdir(os.path.join(workdir, "checkpoints.incomplete"))  # the partial step 75
+    assert resumed[-1]["wall_seconds"] >= resumed[2]["wall_seconds"]
+
+
+def test_diverging_seed_is_frozen_other_finishes(full_run, tiny, tmp_path, capsys):
+    _, full_dir = full_run
+    workdir = str(tmp_path / "diverging")
+    code = run.main(["--config", tiny, "--workdir", workdir,
+                     "--config.sweep.critic_lr=[8e-4,1e30]"], progress=False)
+    out, err = capsys.readouterr()
+    assert code == run.EXIT_DIVERGED, out + err
+    reports = [line for line in err.splitlines() if "diverged at step" in line]
+    assert len(reports) == 1 and reports[0].startswith("seed 1 diverged at step")
+    assert "critic_loss" in reports[0] or "actor_loss" in reports[0] or "parameters" in reports[0]
+    final = out.strip().splitlines()[-1]
+    assert final.startswith("vdx.run: finished with 1 of 2 seed(s) diverged (seed 1 at step")
+    records = log_lib.read_metrics(workdir)
+    assert [r["step"] for r in records] == STEPS
+    last = records[-1]
+    assert last["diverged/seeds"] == [0, 1] and last["seeds"] == 1
+    assert math.isfinite(last["critic_loss/seeds"][0])
+    assert last["eval_return"] == last["eval_return/seeds"][0]  # seed 1 out of the means
+    assert last["gradient_updates/seeds"][1] < last["gradient_updates/seeds"][0]
+    # seeds never interact: seed 0 (critic_lr 8e-4 = the config's) equals seed 0 of the full run
+    full = log_lib.read_metrics(full_dir)
+    for name in ("eval_return/seeds", "critic_loss/seeds", "q_mean/seeds"):
+        assert [r[name][0] for r in records[1:]] == [r[name][0] for r in full[1:]], name
+
+
+def test_plot_writes_png(full_run, tmp_path):
+    from vdx import plot
+    _, workdir = full_run
+    out = str(tmp_path / "curves.png")
+    assert plot.main([workdir, workdir, "--out", out, "--labels", "a", "b"]) == 0
+    with open(out, "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    assert os.path.getsize(out) > 5_000
+    assert plot.main([workdir, "--metric", "eval_nope"]) == 2
+
+
+def test_render_cliffwalk_strip(full_run, tmp_path):
+    from vdx import render
+    _, workdir = full_run
+    out = render.render_run(workdir, str(tmp_path / "episode.mp4"), log=lambda *_: None)
+    assert out.endswith(".png")  # the cliff walk always gets an image strip
+    from PIL import Image
+    image = np.asarray(Image.open(out))
+    assert image.ndim == 3 and image.shape[1] > image.shape[0]
+
+
+def test_render_refuses_env_without_renderer(tiny, tmp_path, capsys):
+    from vdx import render
+    workdir = tmp_path / "pm"
+    workdir.mkdir()
+    cfg = run.parse_args(["--config", tiny, "--config.env_name=PointMass"])[0]
+    log_lib.write_config(str(workdir), cfg)
+    assert render.main([str(workdir)]) == 2
+    assert "env 'PointMass' cannot render" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------ validation
+def _error(argv, capsys) -> str:
+    code = run.main(argv, progress=False)
+    out, err = capsys.readouterr()
+    assert code == run.EXIT_USAGE, out + err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("vdx.run: error: ")
+    return lines[0][len("vdx.run: error: "):]
+
+
+@pytest.mark.parametrize("override, expected", [
+    ("--config.num_sed=2", "unknown config field 'num_sed' (did you mean num_seeds"),
+    ("--config.uvd.density_windw=5", "unknown config field 'uvd.density_windw' (did you mean "
+                                     "uvd.density_window"),
+    ("--config.num_seeds=abc", "config.num_seeds='abc' is invalid: accepted: a value of type int"),
+    ("--config.num_seeds=0", "config.num_seeds=0 is invalid: accepted: a positive integer"),
+    ("--config.replay_size=-5", "config.replay_size=-5 is invalid: accepted: a positive integer"),
+    ("--config.uvd.density_window=5000", "config.uvd.density_window=5000 is invalid: accepted: "
+                                         "at most replay_size=2000"),
+    ("--config.batch_size=100", "config.batch_size=100 is invalid: accepted: at most "
+                                "min_replay_size=64"),
+    ("--config.gamma=1.0", "config.gamma=1.0 is invalid: accepted: a number in (0, 1)"),
+    ("--config.gamma=0.0", "config.gamma=0.0 is invalid: accepted: a number in (0, 1)"),
+    ("--config.env_name=PointMas", "config.env_name='PointMas' is not an env; accepted: "),
+    ("--config.env_kwargs.slp=0.1", "config.env_kwargs.slp=0.1 is invalid for env 'CliffWalk': "
+                                    "accepted settings: width, height, slip"),
+    ("--config.sweep.critc_lr=[1,2]", "config.sweep.critc_lr=[1.0, 2.0] is invalid: accepted "
+                                      "names: actor_lr, critic_lr"),
+    ("--config.sweep.critic_lr=[1e-3]", "config.sweep.critic_lr=[0.001] is invalid: accepted: a "
+                                        "list of num_seeds=2 numbers"),
+    ("--config.matmul_precision=fast", "config.matmul_precision='fast' is invalid: accepted: "),
+    ("--workdr=x", "Unknown command line flag 'workdr'. did you mean: workdir"),
+])
+def test_validation_error(tiny, tmp_path, capsys, override, expected):
+    workdir = tmp_path / "never"
+    message = _error(["--config", tiny, override, "--workdir", str(workdir)], capsys)
+    assert message.startswith(expected), message
+    assert not workdir.exists()  # nothing written, nothing compiled
+
+
+def test_env_name_error_lists_names(tiny, capsys):
+    message = _error(["--config", tiny, "--config.env_name=PointMas"], capsys)
+    assert "PointMass" in message and "CliffWalk" in message and "did you mean PointMass" in message
+
+
+def test_missing_config_file_and_variant(tiny, capsys):
+    assert "no such config file 'nope.py'" in _error(["--config", "nope.py"], capsys)
+    assert "--config is required" in _error([], capsys)
+
+
+def test_memory_estimate_refuses(tiny, tmp_path, capsys):
+    free, _ = run.available_memory(__import__("jax").devices()[0])
+    replay = 1_000_000_000
+    seeds = int(free // (replay * 40)) + 1  # > 40 bytes per CliffWalk transition
+    workdir = tmp_path / "never"
+    message = _error(["--config", tiny, f"--config.replay_size={replay}",
+                      f"--config.num_seeds={seeds}", "--workdir", str(workdir)], capsys)
+    assert message.startswith(f"config.replay_size={replay} x config.num_seeds={seeds} needs "
+                              "about "), message
+    assert "of device memory" in message and "RAM available" in message
+    assert not workdir.exists()
+
+
+def test_checkpoint_of_other_config_refused(full_run, tiny, capsys):
+    _, workdir = full_run
+    message = _error(["--config", tiny, "--workdir", workdir, "--config.critic_lr=0.001"], capsys)
+    assert "was written by a different config (critic_lr: 0.0008 (checkpoint) vs 0.001 (now))" \
+        in message
+    assert "num_train_steps" in message  # names the fields that may change
+
+
+def test_resume_without_config_uses_stored_one(full_run, capsys):
+    """`--workdir DIR` alone resumes with DIR/config.json (here: already complete)."""
+    _, workdir = full_run
+    before = log_lib.read_metrics(workdir)
+    assert run.main(["--workdir", workdir], progress=False) == run.EXIT_OK
+    assert "finished: 100 train steps" in capsys.readouterr().out
+    assert log_lib.read_metrics(workdir) == before
+    assert ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints")).latest_step() == 100

@@ -1,0 +1,176 @@
+"""`python -m vdx.render RUN_DIR [--out FILE] [--seed-index I] [--fps F]`
+
+Restores the latest checkpoint of RUN_DIR (only the learner, never the replay buffer), rolls out
+the deterministic policy mu(s) of seed I (default 0) for one episode -- the first evaluation
+episode of that seed at the checkpoint's step, same reset key -- and writes its frames from
+`env.render(state)`: an mp4 (imageio with its ffmpeg plugin) when FILE ends in .mp4 and the
+plugin is installed, otherwise a PNG image strip (the cliff walk always writes a strip).
+Default FILE: RUN_DIR/render_step<step>.mp4 (or .png). Prints the path and the episode's return
+and success. Exit status 2 when the run, its checkpoint or the env's renderer is missing.
+MuJoCo envs render headless through MUJOCO_GL (default here: egl; osmesa also works on CPUs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import sys
+
+import jax
+import numpy as np
+
+STRIP_ENVS = ("CliffWalk",)
+
+
+class RenderError(RuntimeError):
+    pass
+
+
+def rollout(config, step: int, actor, env, seed_index: int = 0, num_seeds: int | None = None):
+    """Frames (list of HxWx3 uint8) and (return, success_any, success_final) of one episode."""
+    from vdx import run, train
+    trainer = train.make_train(config, env)
+    keys = run.eval_keys(config, step, num_seeds or config.num_seeds)
+    reset_key = jax.random.split(keys[seed_index], config.eval_episodes)[0]
+    state = jax.jit(env.reset)(reset_key)
+
+    @jax.jit
+    def act_and_step(s):
+        action = trainer.ac.policy(actor, train.goal_state(s.obs, s.desired_goal))
+        return env.step(s, action)
+
+    frames = [np.asarray(env.render(state))]
+    ret, reached, final = 0.0, 0.0, 0.0
+    for _ in range(env.episode_length):
+        state = act_and_step(state)
+        frames.append(np.asarray(env.render(state)))
+        ret += float(state.reward)
+        if env.goal_size:
+            reached = max(reached, float(state.success))
+            final = float(state.success)
+        if float(state.done) > 0:
+            break
+    return frames, (ret, reached, final)
+
+
+def image_strip(frames: list[np.ndarray], columns: int = 10, gap: int = 2) -> np.ndarray:
+    """The frames left to right, `columns` per row, separated by white gaps."""
+    frames = [np.asarray(f, np.uint8) for f in frames]
+    h, w = max(f.shape[0] for f in frames), max(f.shape[1] for f in frames)
+    columns = max(1, min(columns, len(frames)))
+    rows = -(-len(frames) // columns)
+    out = np.full((rows * h + (rows - 1) * gap, columns * w + (columns - 1) * gap, 3), 255,
+                  np.uint8)
+    for i, f in enumerate(frames):
+        r, c = divmod(i, columns)
+        out[r * (h + gap):r * (h + gap) + f.shape[0], c * (w + gap):c * (w + gap) + f.shape[1]] = \
+            f[..., :3]
+    return out
+
+
+def write_png(path: str, image: np.ndarray) -> None:
+    try:
+        from PIL import Image
+        Image.fromarray(image).save(path)
+    except ImportError:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.image
+        matplotlib.image.imsave(path, image)
+
+
+def can_write_mp4() -> bool:
+    return (importlib.util.find_spec("imageio") is not None
+            and importlib.util.find_spec("imageio_ffmpeg") is not None)
+
+
+def render_run(run_dir: str, out: str | None = None, seed_index: int = 0, fps: int = 25,
+               log=print) -> str:
+    from vdx import checkpoint as ckpt_lib
+    from vdx import logging as log_lib
+    from vdx import run, train
+
+    if not os.path.isfile(os.path.join(run_dir, log_lib.CONFIG_FILE)):
+        raise RenderError(f"{run_dir} is not a run directory (no {log_lib.CONFIG_FILE})")
+    config = log_lib.read_config(run_dir)
+    if not 0 <= seed_index < config.num_seeds:
+        raise RenderError(f"--seed-index={seed_index} is invalid: accepted: 0 .. "
+                          f"{config.num_seeds - 1} (the run has {config.num_seeds} seeds)")
+    try:
+        env = run._make_env(config)
+    except run.RunError as e:
+        raise RenderError(str(e)) from None
+    try:  # fail before restoring anything if the env has no renderer
+        env.render(jax.jit(env.reset)(jax.random.key(0)))
+    except NotImplementedError as e:
+        raise RenderError(f"env {config.env_name!r} cannot render ({e}); accepted: an env with "
+                          f"render(state), e.g. CliffWalk or the MJX envs") from None
+    except RuntimeError as e:  # e.g. no OpenGL context for mujoco.Renderer
+        raise RenderError(f"env {config.env_name!r} failed to render: "
+                          f"{str(e).splitlines()[0] if str(e) else type(e).__name__} "
+                          f"(MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r})") from None
+    run._set_matmul_precision(config.matmul_precision)
+    trainer = train.make_train(config, env)
+    keys = jax.random.split(jax.random.key(config.seed), config.num_seeds)
+    abstract = jax.eval_shape(jax.vmap(trainer.init), keys, train.stacked_hparams(config))
+    if not os.path.isdir(os.path.join(run_dir, "checkpoints")):
+        raise RenderError(f"{run_dir} has no checkpoint yet")
+    checkpointer = ckpt_lib.Checkpointer(os.path.join(run_dir, "checkpoints"),
+                                         keep=config.keep_checkpoints, read_only=True)
+    try:
+        restored = checkpointer.restore_latest(abstract, config, replay=False, log=log)
+    finally:
+        checkpointer.close()
+    if restored is None:
+        raise RenderError(f"{run_dir} has no checkpoint yet")
+    state, meta = restored
+    step = meta["step"]
+    actor = jax.tree.map(lambda x: x[seed_index], state.ac.actor)
+    frames, (ret, reached, final) = rollout(config, step, actor, env, seed_index)
+
+    strip = config.env_name in STRIP_ENVS or (out is not None and not out.endswith(".mp4"))
+    if not strip and not can_write_mp4():
+        log("imageio's ffmpeg plugin (imageio-ffmpeg) is not installed: writing a PNG strip")
+        strip = True
+    if out is None:
+        out = os.path.join(run_dir, f"render_step{step}.{'png' if strip else 'mp4'}")
+    elif strip and out.endswith(".mp4"):
+        out = out[:-len(".mp4")] + ".png"
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    if strip:
+        write_png(out, image_strip(frames))
+    else:
+        import imageio
+        with imageio.get_writer(out, fps=fps, macro_block_size=1) as writer:
+            for frame in frames:
+                writer.append_data(np.asarray(frame, np.uint8)[..., :3])
+    summary = f"return {ret:.3g}"
+    if env.goal_size:
+        summary += f", success_any {reached:.0f}, success_final {final:.0f}"
+    log(f"seed {seed_index} at step {step}: {len(frames) - 1} steps, {summary}")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m vdx.render",
+                                     description=__doc__.split("\n\n")[1])
+    parser.add_argument("run_dir", metavar="RUN_DIR")
+    parser.add_argument("--out", default=None, help="output .mp4 or .png")
+    parser.add_argument("--seed-index", type=int, default=0)
+    parser.add_argument("--fps", type=int, default=25)
+    args = parser.parse_args(argv)
+    # headless MuJoCo rendering: EGL (NVIDIA on a GPU machine, Mesa's software EGL on a CPU one);
+    # must be chosen before mujoco is imported; MUJOCO_GL=osmesa overrides it.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        out = render_run(args.run_dir, args.out, args.seed_index, args.fps)
+    except RenderError as e:
+        print(f"vdx.render: error: {e}", file=sys.stderr)
+        return 2
+    print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
