@@ -49,16 +49,24 @@ def pointmass(learner: str) -> ml_collections.ConfigDict:
 
 def cliffwalk(learner: str, slip: float = 0.25) -> ml_collections.ConfigDict:
     """The Figure 1 cliff walk (6 x 3, slip 0.25, 27 steps; envs/cliffwalk.py): the discounted
-    optimum (gamma 0.98) takes the detour (success 0.893), the cliff path succeeds with 0.672."""
+    optimum (gamma 0.98) takes the detour (success 0.893), the cliff path succeeds with 0.672.
+
+    Chosen from the sweeps in benchmarks/RESULTS.md ("Cliff walk"): one-hot (tabular) cell
+    observations, TD3 target-policy smoothing 0.3 (it smooths the critic across the four action
+    sectors, so the deterministic policy gradient can leave a sector), 1000 uniformly random
+    exploration steps per env, 2 updates per step of 16 envs, 20 000 train steps, 8 seeds."""
     c = pointmass(learner)
     c.name = f"cliffwalk_{learner}"
     c.env_name = "CliffWalk"
     c.env_kwargs = ml_collections.ConfigDict({"width": 6, "height": 3, "slip": slip,
-                                              "episode_length": 27})
+                                              "episode_length": 27, "observation": "onehot"})
     c.gamma = 0.98
     c.num_envs = 16
-    c.num_seeds = 4
-    c.num_train_steps = 6_000
+    c.num_seeds = 8
+    c.target_noise = 0.3
+    c.random_action_steps = 1_000
+    c.num_train_steps = 20_000
+    c.eval_every = 5_000
     return c
 
 
