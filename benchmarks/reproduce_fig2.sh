@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Figure 2: TD3, TD3+HER and TD3+UVD on FetchPush, FetchSlide, FetchSlide+noise and small-goal
+# FetchPush, SEEDS vmapped seeds each, in runner invocations of at most 10 minutes that resume from
+# their checkpoints, then the learning curves (success at any step and at the final step).
+#
+#   bash benchmarks/reproduce_fig2.sh            # env: SEEDS, ENVS, STEPS, OUT, TASKS, LEARNERS
+#
+# ENVS parallel envs per seed step once per train step and the train step makes ENVS gradient
+# updates, so the authors' ratio (one env step per update) holds while the simulator's batch-1
+# latency is paid once per ENVS updates.
+set -euo pipefail
+SEEDS=${SEEDS:-5}
+ENVS=${ENVS:-16}
+STEPS=${STEPS:-125000}          # train steps; env steps per seed = STEPS * ENVS
+OUT=${OUT:-runs/fig2}
+TASKS=${TASKS:-"push slide slide_noise push_small_goal"}
+LEARNERS=${LEARNERS:-"td3 her uvd"}
+export JAX_DEFAULT_MATMUL_PRECISION=${JAX_DEFAULT_MATMUL_PRECISION:-highest}
+for task in $TASKS; do
+  for learner in $LEARNERS; do
+    workdir="$OUT/${task}_${learner}"
+    for attempt in $(seq 1 100); do
+      status=0
+      timeout 600 python -m vdx.run --config "experiments/fetch_${task}_${learner}.py" \
+        --workdir "$workdir" --config.num_seeds="$SEEDS" --config.num_envs="$ENVS" \
+        --config.updates_per_train_step="$ENVS" --config.num_train_steps="$STEPS" \
+        --config.eval_every=$((10000 / ENVS)) || status=$?
+      [ "$status" -eq 124 ] || break   # 124: the 10-minute limit; resume from the checkpoint
+    done
+  done
+  for metric in eval_success_any eval_success_final; do
+    python -m vdx.plot "$OUT/${task}"_* --metric "$metric" --out "$OUT/fig2_${task}_${metric}.png"
+  done
+done
