@@ -18,6 +18,16 @@ CONFIGS = sorted(os.path.relpath(p, REPO)
                  if not os.path.basename(p).startswith("_"))
 
 
+def _env_name(path: str) -> str:
+    return run.parse_args(["--config", os.path.join(REPO, path)])[0].env_name
+
+
+# MJX smoke runs take ~1-2 min each on a 2-core CPU (compilation): marked slow, still run by
+# default (deselect with -m "not slow")
+SMOKE = [pytest.param(p, marks=pytest.mark.slow) if _env_name(p).startswith("Fetch") else p
+         for p in CONFIGS]
+
+
 @pytest.mark.parametrize("path", CONFIGS)
 @pytest.mark.parametrize("variant", ["", "smoke"])
 def test_config_loads_and_validates(path, variant):
@@ -31,11 +41,10 @@ def test_config_loads_and_validates(path, variant):
 
 
 def _first_of_its_env(path: str) -> bool:
-    env = lambda p: run.parse_args(["--config", os.path.join(REPO, p)])[0].env_name
-    return next(p for p in CONFIGS if env(p) == env(path)) == path
+    return next(p for p in CONFIGS if _env_name(p) == _env_name(path)) == path
 
 
-@pytest.mark.parametrize("path", CONFIGS)
+@pytest.mark.parametrize("path", SMOKE)
 def test_smoke_variant_trains(path, tmp_path):
     workdir = str(tmp_path / "run")
     # fast_compile: XLA:CPU optimisation off (compiles ~3x faster); this checks that the config

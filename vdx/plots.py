@@ -31,6 +31,7 @@ class Curve:
     low: np.ndarray  # (T,) min over seeds
     high: np.ndarray  # (T,) max over seeds
     num_seeds: int
+    diverged: int = 0  # seeds diverged by the last evaluation (left out of mean and range)
 
 
 class PlotError(ValueError):
@@ -78,8 +79,9 @@ def load_curve(run_dir: str, metric: str | None = None, label: str | None = None
             means.append(np.nan)
             lows.append(np.nan)
             highs.append(np.nan)
+    diverged = int(sum(records[-1].get("diverged/seeds") or []))
     return Curve(label or run_label(run_dir), np.asarray(xs, np.float64), np.asarray(means),
-                 np.asarray(lows), np.asarray(highs), seeds)
+                 np.asarray(lows), np.asarray(highs), seeds, diverged)
 
 
 def plot_curves(curves: list[Curve], metric: str, out: str, title: str | None = None) -> str:
@@ -93,8 +95,10 @@ def plot_curves(curves: list[Curve], metric: str, out: str, title: str | None = 
     for i, c in enumerate(curves):
         colour = COLOURS[i % len(COLOURS)]
         ax.fill_between(c.env_steps, c.low, c.high, color=colour, alpha=0.2, linewidth=0)
-        ax.plot(c.env_steps, c.mean, color=colour, linewidth=1.8,
-                label=f"{c.label} ({c.num_seeds} seed{'s' if c.num_seeds != 1 else ''})")
+        seeds = f"{c.num_seeds} seed{'s' if c.num_seeds != 1 else ''}"
+        if c.diverged:
+            seeds += f", {c.diverged} diverged"
+        ax.plot(c.env_steps, c.mean, color=colour, linewidth=1.8, label=f"{c.label} ({seeds})")
     ax.set_xlabel("environment steps")
     ax.set_ylabel(LABELS.get(metric, metric))
     ax.xaxis.set_major_formatter(EngFormatter(sep=""))

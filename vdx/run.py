@@ -1,6 +1,6 @@
 """The vdx runner: `python -m vdx.run --config experiments/<name>.py[:variant] [overrides]`.
 
-    python -m vdx.run --config experiments/fetch_push.py:smoke \\
+    python -m vdx.run --config experiments/fetch_push_uvd.py:smoke \\
         [--config.<field>=<value> ...] [--workdir DIR]
 
 * `--config FILE[:ARG]` an ml_collections config file whose `get_config(ARG)` returns the config
@@ -65,7 +65,7 @@ FREE_FORM = ("sweep", "env_kwargs")  # config mappings that accept new keys on t
 MATMUL_PRECISIONS = ("default", "high", "highest", "bfloat16", "tensorfloat32", "float32",
                      "bfloat16_3x", "fastest")
 MEMORY_HEADROOM = 1.10  # state bytes x this (+64 MiB) must fit: chunk temporaries, evaluation
-USAGE = __doc__.split("\n\n")[1]
+USAGE = __doc__
 
 
 class RunError(Exception):
