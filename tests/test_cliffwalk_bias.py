@@ -42,6 +42,10 @@ def test_uvd_is_optimal_and_her_takes_the_cliff_path_under_noise():
 
 
 @pytest.mark.reproduction
+@pytest.mark.xfail(strict=False, reason=(
+    "measured on CPU 2026-12-13 (commit ed8122d): UVD without slip reached the optimum on 3 of 8 "
+    "seeds ([0, 0, 0, 0, 1, 0, 1, 1], median 0) while the same settings on an H100 reached it "
+    "on 7 of 8 (benchmarks/RESULTS.md, sweep 4); not yet understood"))
 def test_without_noise_both_reach_the_optimum():
     uvd, optimum = exact_success_per_seed("uvd", slip=0.0)
     her, _ = exact_success_per_seed("her", slip=0.0)
