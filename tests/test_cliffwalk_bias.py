@@ -1,8 +1,8 @@
 """Figure 1 on CPU: HER's hindsight bias and UVD's optimum on the noisy cliff walk, computed
 exactly from the learned greedy policies by the solver (envs/cliffwalk.py).
 
-Marked `reproduction`: 8 vmapped seeds x 20 000 train steps per learner take about 40 CPU
-minutes in all, over the 30-minute budget of the CI suite, so the README's CI command deselects
+Marked `reproduction`: 8 vmapped seeds x 20 000 train steps per learner took 63 minutes on a
+shared 2-core CPU for both tests, over the 30-minute budget of the CI suite, so the README's CI command deselects
 it (`-m "not reproduction"`); run it with `pytest -m reproduction tests/test_cliffwalk_bias.py`.
 The same settings measured on a GPU: benchmarks/RESULTS.md, "Cliff walk", sweep 4.
 
