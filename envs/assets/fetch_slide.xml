@@ -15,6 +15,10 @@
        centre. Against the fingers' vertical faces and edges, which span the puck's mid height
        whenever the gripper is within 6 cm of the table, the sphere gives the same contact point
        and normal as the cylinder's side (both are the horizontal line to the axis).
+     - the puck stands on the table through 8 small massless spheres on its bottom rim (and 4 on
+       its top rim, for a tipped puck) instead of MJX's 3-point plane-cylinder contact: the
+       reference's cylinder-box contact supports the puck at 4 rim points, and a 3-point base
+       lets a struck puck rock onto one point and blow up (measured in C MuJoCo and MJX).
      No geom collides by contype/conaffinity: every contact is an explicit <pair> that carries the
      values MuJoCo would mix from its two geoms (a pair does not inherit them): condim and friction
      the larger, solref and solimp the mean, margin the larger.
@@ -30,6 +34,9 @@
     <geom contype="0" conaffinity="0"/>
     <default class="visual">
       <geom group="1" density="0"/>
+    </default>
+    <default class="contact">
+      <geom type="sphere" size="0.002" density="0" group="3" rgba="0 0 0 0"/>
     </default>
   </default>
 
@@ -78,7 +85,21 @@
     <body name="object0" pos="1.7 1.1 0.42">
       <joint name="object0:joint" type="free" damping="0.01"/>
       <geom name="object0" size="0.025 0.02" type="cylinder" mass="2" material="puck_mat"/>
-      <geom name="object0_side" size="0.025" type="sphere" density="0" group="3" rgba="0 0 0 0"/>
+      <!-- table contact: rim spheres (radius 2 mm, centres 2 mm inside the rim) -->
+      <geom name="object0_rim0" class="contact" pos="0.02125 0.00880 -0.018"/>
+      <geom name="object0_rim1" class="contact" pos="0.00880 0.02125 -0.018"/>
+      <geom name="object0_rim2" class="contact" pos="-0.00880 0.02125 -0.018"/>
+      <geom name="object0_rim3" class="contact" pos="-0.02125 0.00880 -0.018"/>
+      <geom name="object0_rim4" class="contact" pos="-0.02125 -0.00880 -0.018"/>
+      <geom name="object0_rim5" class="contact" pos="-0.00880 -0.02125 -0.018"/>
+      <geom name="object0_rim6" class="contact" pos="0.00880 -0.02125 -0.018"/>
+      <geom name="object0_rim7" class="contact" pos="0.02125 -0.00880 -0.018"/>
+      <geom name="object0_top0" class="contact" pos="0.02300 0.00000 0.018"/>
+      <geom name="object0_top1" class="contact" pos="0.00000 0.02300 0.018"/>
+      <geom name="object0_top2" class="contact" pos="-0.02300 0.00000 0.018"/>
+      <geom name="object0_top3" class="contact" pos="-0.00000 -0.02300 0.018"/>
+      <!-- finger contact -->
+      <geom name="object0_side" class="contact" size="0.025"/>
       <site name="object0" pos="0 0 0" size="0.02 0.02 0.02" rgba="1 0 0 1" type="sphere"/>
     </body>
   </worldbody>
@@ -100,8 +121,31 @@
           friction="1 1 0.05 0.01 0.01" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0.001"/>
     <pair name="l_finger_object" geom1="object0_side" geom2="robot0:l_gripper_finger_link" condim="4"
           friction="1 1 0.05 0.01 0.01" solref="0.015 1" solimp="0.945 0.97 0.0055 0.5 2" margin="0.001"/>
-    <!-- puck with the table: both friction 0.1 0.005 0.0001, default solref and solimp -->
-    <pair name="object_table" geom1="table0" geom2="object0" condim="3"
-          friction="0.1 0.1 0.005 0.0001 0.0001" solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2" margin="0"/>
+    <!-- puck (its rim spheres) with the table: both friction 0.1 0.005 0.0001, default solref and
+         solimp -->
+    <pair name="rim0_table" geom1="table0" geom2="object0_rim0" condim="3" friction="0.1 0.1 0.005 0.0001 0.0001"
+          solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2" margin="0"/>
+    <pair name="rim1_table" geom1="table0" geom2="object0_rim1" condim="3" friction="0.1 0.1 0.005 0.0001 0.0001"
+          solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2" margin="0"/>
+    <pair name="rim2_table" geom1="table0" geom2="object0_rim2" condim="3" friction="0.1 0.1 0.005 0.0001 0.0001"
+          solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2" margin="0"/>
+    <pair name="rim3_table" geom1="table0" geom2="object0_rim3" condim="3" friction="0.1 0.1 0.005 0.0001 0.0001"
+          solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2" margin="0"/>
+    <pair name="rim4_table" geom1="table0" geom2="object0_rim4" condim="3" friction="0.1 0.1 0.005 0.0001 0.0001"
+          solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2" margin="0"/>
+    <pair name="rim5_table" geom1="table0" geom2="object0_rim5" condim="3" friction="0.1 0.1 0.005 0.0001 0.0001"
+          solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2" margin="0"/>
+    <pair name="rim6_table" geom1="table0" geom2="object0_rim6" condim="3" friction="0.1 0.1 0.005 0.0001 0.0001"
+          solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2" margin="0"/>
+    <pair name="rim7_table" geom1="table0" geom2="object0_rim7" condim="3" friction="0.1 0.1 0.005 0.0001 0.0001"
+          solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2" margin="0"/>
+    <pair name="top0_table" geom1="table0" geom2="object0_top0" condim="3" friction="0.1 0.1 0.005 0.0001 0.0001"
+          solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2" margin="0"/>
+    <pair name="top1_table" geom1="table0" geom2="object0_top1" condim="3" friction="0.1 0.1 0.005 0.0001 0.0001"
+          solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2" margin="0"/>
+    <pair name="top2_table" geom1="table0" geom2="object0_top2" condim="3" friction="0.1 0.1 0.005 0.0001 0.0001"
+          solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2" margin="0"/>
+    <pair name="top3_table" geom1="table0" geom2="object0_top3" condim="3" friction="0.1 0.1 0.005 0.0001 0.0001"
+          solref="0.02 1" solimp="0.9 0.95 0.001 0.5 2" margin="0"/>
   </contact>
 </mujoco>

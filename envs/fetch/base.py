@@ -97,10 +97,12 @@ class FetchEnv(Env):
     target_range: float
     target_offset: tuple[float, float, float]
     default_workspace: tuple[tuple[float, float, float], tuple[float, float, float]]
+    default_solver: tuple[int, int] = (4, 4)  # Newton (iterations, line-search iterations)
 
     def __init__(self, *, distance_threshold: float = 0.05, episode_length: int = 50,
-                 substeps: int = 20, control_dt: float = 0.04, solver_iterations: int = 4,
-                 ls_iterations: int = 8, action_noise: float = 0.0,
+                 substeps: int = 20, control_dt: float = 0.04,
+                 solver_iterations: int | None = None, ls_iterations: int | None = None,
+                 action_noise: float = 0.0,
                  workspace: Sequence[Sequence[float]] | None = None,
                  max_reset_draws: int = 16):
         """Settings (defaults are the original's where it has them):
@@ -111,9 +113,11 @@ class FetchEnv(Env):
             `control_dt / substeps`, so the control rate (25 Hz) and the velocity scaling of the
             observation stay the original's whatever the substeps.
         control_dt: seconds per env step, 0.04 (20 x 2 ms).
-        solver_iterations / ls_iterations: MuJoCo Newton solver iterations (4) and line-search
-            iterations (8); the original uses 100 / 50 on the full arm. 4 / 8 keeps the one-step
-            object error under 1 mm (env-notes); see tests/test_fetch_fidelity.py.
+        solver_iterations / ls_iterations: MuJoCo Newton solver iterations and line-search
+            iterations; default per task (`default_solver`): Reach and Push 4 / 4 (the block's
+            one-step error is within 7 % of what 30 / 30 gives; 2 / 4 nearly triples it), Slide
+            8 / 4 (with 4 or 6 a struck puck hops off the table and slides up to 3x as far). The
+            original uses 100 / 50 on the full arm. Measured against it in tests/test_fetch.py.
         action_noise: c in the executed action `a + c * mean(a**2) * N(0, I)` (noise drawn from
             `state.key`), then clipped to [-1, 1]. 0 (off); FetchSlide-noise uses exp(-1).
         workspace: ((xlo, ylo, zlo), (xhi, yhi, zhi)) box the mocap target (gripper link origin)
@@ -125,8 +129,9 @@ class FetchEnv(Env):
         self.episode_length = int(episode_length)
         self.substeps = int(substeps)
         self.control_dt = float(control_dt)
-        self.solver_iterations = int(solver_iterations)
-        self.ls_iterations = int(ls_iterations)
+        it, ls = self.default_solver
+        self.solver_iterations = int(it if solver_iterations is None else solver_iterations)
+        self.ls_iterations = int(ls if ls_iterations is None else ls_iterations)
         self.action_noise = float(action_noise)
         ws = self.default_workspace if workspace is None else workspace
         self.workspace = (tuple(float(v) for v in ws[0]), tuple(float(v) for v in ws[1]))
@@ -250,14 +255,40 @@ class FetchEnv(Env):
         obs, achieved = self._observe(data)
         return make_state(data, obs, achieved, jnp.asarray(goal, jnp.float32), key)
 
-    def step(self, state: State, action: jax.Array) -> State:
-        key, noise_key = jax.random.split(state.key)
+    def _executed_action(self, key: jax.Array, action: jax.Array) -> jax.Array:
+        """The action the simulator executes: with `action_noise` c,
+        `a + c * mean(a**2) * N(0, I)` (noise from `key`), clipped to [-1, 1]."""
         action = jnp.asarray(action, jnp.float32)
         if self.action_noise:
-            noise = jax.random.normal(noise_key, action.shape, jnp.float32)
+            noise = jax.random.normal(key, action.shape, jnp.float32)
             action = action + self.action_noise * jnp.mean(action ** 2) * noise
-        action = jnp.clip(action, -1.0, 1.0)
-        data = self._physics(state.data, action)
+        return jnp.clip(action, -1.0, 1.0)
+
+    def with_physics(self, state: State, grip_pos: jax.Array, grip_vel: jax.Array | None = None,
+                     object_qpos: jax.Array | None = None,
+                     object_qvel: jax.Array | None = None) -> State:
+        """`state` with the grip site at `grip_pos` moving at `grip_vel` (world frame, m/s) and,
+        for object tasks, the object's free joint at `object_qpos` (pos, quat wxyz) /
+        `object_qvel` (world linear, body-frame angular velocity); obs recomputed. For replaying
+        another simulator's states (the fidelity tests)."""
+        d = state.data
+        qpos = d.qpos.at[:3].set(jnp.asarray(grip_pos, jnp.float32) - _GRIP_OFFSET
+                                 - self._gripper_body0)
+        qvel = d.qvel
+        if grip_vel is not None:
+            qvel = qvel.at[:3].set(jnp.asarray(grip_vel, jnp.float32))
+        if self.has_object and object_qpos is not None:
+            qpos = qpos.at[3:10].set(jnp.asarray(object_qpos, jnp.float32))
+        if self.has_object and object_qvel is not None:
+            qvel = qvel.at[3:9].set(jnp.asarray(object_qvel, jnp.float32))
+        data = d.replace(qpos=qpos, qvel=qvel, qacc_warmstart=jnp.zeros_like(d.qacc_warmstart))
+        obs, achieved = self._observe(data)
+        return state.replace(data=data, obs=obs, achieved_goal=achieved, next_obs=obs,
+                             next_achieved_goal=achieved)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        key, noise_key = jax.random.split(state.key)
+        data = self._physics(state.data, self._executed_action(noise_key, action))
         obs, achieved = self._observe(data)
         step_count = state.step_count + 1
         return make_state(data, obs, achieved, state.desired_goal, key,
@@ -344,3 +375,4 @@ class FetchSlide(FetchEnv):
     target_range = 0.3
     target_offset = (0.4, 0.0, 0.0)
     default_workspace = ((0.70, 0.35, 0.40), (1.40, 1.15, 0.90))
+    default_solver = (8, 4)

@@ -46,8 +46,8 @@ def push_policy(obs, goal, xp=np, gain: float = 1.0, damping: float = 1.0,
     low_z = table_z + 0.02  # grip site at the object's centre height
     high_z = obj[..., 2:3] + 0.07  # fingers clear the object's top
     raised = grip[..., 2:3] > obj[..., 2:3] + 0.05
+    # travel raised while the way to the approach point is blocked; descend once above it
     travel_high = ~aligned & (to_behind > 0.03) & blocked
-    # raised and arrived above the approach point: descend before moving in
     push_xy = goal[..., :2] - u * contact - 2.0 * perp
     target_xy = xp.where(aligned, push_xy, behind)
     # while climbing over the object, hold xy until the fingers clear it
