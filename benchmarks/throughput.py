@@ -7,7 +7,8 @@ and per seed), and the device's peak memory. Prints a table and writes JSON.
     python benchmarks/throughput.py --config experiments/fetch_push_uvd.py \
         --seeds 1 4 16 64 --envs 1 16 --chunk 200 --out throughput.json
 
-`--set key=value` overrides config fields (e.g. `--set updates_per_train_step=16`); by default
+`--set key=value` overrides config fields exactly as the runner's `--config.key=value` does
+(parsed by `vdx.run.parse_args`; e.g. `--set updates_per_train_step=16`); by default
 `updates_per_train_step` follows `num_envs * env_steps_per_train_step` (one env step per update,
 the authors' ratio) unless set.
 """
@@ -15,30 +16,14 @@ the authors' ratio) unless set.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import time
 
 import jax
 import numpy as np
 
+from vdx import run as vdx_run
 from vdx import train
-
-
-def load_config(path: str):
-    path, _, arg = path.partition(":")
-    spec = importlib.util.spec_from_file_location("experiment_config", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.get_config(arg or None)
-
-
-def set_field(c, key: str, value: str):
-    node, leaf = c, key
-    if "." in key:
-        group, leaf = key.split(".", 1)
-        node = c[group]
-    node[leaf] = type(node[leaf])(eval(value))  # numbers and tuples from the command line
 
 
 def peak_memory_bytes() -> int | None:
@@ -86,10 +71,8 @@ def main():
     parser.add_argument("--set", action="append", default=[])
     parser.add_argument("--out", default="throughput.json")
     args = parser.parse_args()
-    base = load_config(args.config)
-    for item in args.set:
-        key, value = item.split("=", 1)
-        set_field(base, key, value)
+    base, _, _ = vdx_run.parse_args(["--config", args.config]
+                                    + [f"--config.{item}" for item in args.set])
     fixed_updates = any(item.startswith("updates_per_train_step=") for item in args.set)
     device = jax.devices()[0].device_kind
     print(f"device: {device}  config: {args.config}  matmul precision: "
