@@ -304,6 +304,22 @@ def test_save_refuses_malformed_demonstrations(recorded, tmp_path):
     assert not os.listdir(tmp_path)
 
 
+def test_subset_and_filter_returns(recorded):
+    best = int(np.argmax(recorded.returns))
+    kept = D.filter_returns(recorded, float(recorded.returns[best]))
+    assert kept.num_trajectories == 1 and kept.max_length == recorded.max_length
+    np.testing.assert_array_equal(kept.obs[0], recorded.obs[best])
+    np.testing.assert_array_equal(kept.qpos[0], recorded.qpos[best])
+    reordered = D.subset(recorded, [3, 1])
+    np.testing.assert_array_equal(reordered.lengths, recorded.lengths[[3, 1]])
+    with pytest.raises(D.DemoError) as excinfo:
+        D.filter_returns(recorded, 1.0)
+    assert "min_return=1 keeps no trajectory" in one_line_error(excinfo)
+    with pytest.raises(D.DemoError) as excinfo:
+        D.subset(recorded, [5])
+    assert "0 .. 4" in one_line_error(excinfo)
+
+
 # ================================================================================ selection
 def _synthetic(B=3, T=1000, lengths=None):
     """Demonstrations whose obs[b, t] = (b, t, 0) and actions[b, t] = (b, t + 0.5): every selected
@@ -499,11 +515,12 @@ def test_load_policy_and_record_cli(pointmass_run, tmp_path, capsys):
     assert config.env_name == "PointMass" and "step 30" in policy_fn.description
     out = str(tmp_path / "pm.npz")
     argv = ["record", "--expert", pointmass_run, "--episodes", "3", "--out", out,
-            "--seed", "5", "--chunk-size", "2"]
+            "--seed", "5", "--chunk-size", "2", "--min-return=-1e9"]
     assert D.main(argv) == 0
     captured = capsys.readouterr()
     assert captured.out.strip() == out
     assert "3/3 episodes" in captured.err and "wrote" in captured.err
+    assert "3/3 episodes have return >= -1e+09" in captured.err
     demos = D.load(out)  # validated against the named env, PointMass
     assert demos.env_name == "PointMass" and demos.num_trajectories == 3
     assert demos.nq == demos.nv == 0  # PointMass has no physics hooks

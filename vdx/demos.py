@@ -1,7 +1,8 @@
 """Demonstrations: record them from a policy, store, validate, describe and select them.
 
     python -m vdx.demos record --expert RUN_DIR --episodes N --out FILE.npz [--seed S]
-                               [--seed-index I] [--max-steps T] [--chunk-size K] [--force]
+                               [--seed-index I] [--max-steps T] [--chunk-size K]
+                               [--min-return R] [--force]
     python -m vdx.demos info FILE.npz [--trajectories] [--check-env]
 
 File format (`FORMAT_VERSION` 1): one `np.savez_compressed` archive, read with
@@ -619,6 +620,27 @@ def _positive_int(value, name: str) -> int:
     return int(value)
 
 
+def subset(demos: Demonstrations, trajectories: Sequence[int]) -> Demonstrations:
+    """The given trajectories (in that order) as new Demonstrations, T unchanged."""
+    idx = np.asarray(list(trajectories), np.int64)
+    if idx.size == 0 or idx.min() < 0 or idx.max() >= demos.num_trajectories:
+        raise DemoError(f"{demos.name}: trajectories={tuple(int(i) for i in idx)!r} is out of "
+                        f"range; accepted: a non-empty list of indices 0 .. "
+                        f"{demos.num_trajectories - 1}")
+    return dataclasses.replace(demos, **{f: getattr(demos, f)[idx] for f in ARRAY_FIELDS})
+
+
+def filter_returns(demos: Demonstrations, min_return: float) -> Demonstrations:
+    """The trajectories whose return is >= `min_return` (the authors' `min_reward` filter of
+    generate_demonstrations.py); DemoError if none is."""
+    keep = np.flatnonzero(demos.returns >= min_return)
+    if keep.size == 0:
+        raise DemoError(f"{demos.name}: min_return={min_return:g} keeps no trajectory (returns "
+                        f"{demos.returns.min():.1f} .. {demos.returns.max():.1f}); accepted: a "
+                        f"threshold <= {demos.returns.max():.1f}")
+    return subset(demos, keep)
+
+
 # ================================================================================ info
 def info_text(demos: Demonstrations, per_trajectory: bool = False) -> str:
     """What `python -m vdx.demos info` prints: source, trajectories, lengths, returns
@@ -725,6 +747,8 @@ def _parser() -> argparse.ArgumentParser:
                      help="cut episodes after this many steps (default: the env's limit)")
     rec.add_argument("--chunk-size", type=int, default=None,
                      help="episodes per compiled call (default: all at once)")
+    rec.add_argument("--min-return", type=float, default=None,
+                     help="keep only episodes with at least this return (error if none)")
     rec.add_argument("--force", action="store_true", help="overwrite FILE if it exists")
     inf = sub.add_parser("info", help="describe a demonstration file")
     inf.add_argument("file", metavar="FILE")
@@ -771,6 +795,11 @@ def _record_command(args, log) -> str:
                    max_steps=args.max_steps, chunk_size=args.chunk_size,
                    progress=lambda done, total: log(f"vdx.demos: {done}/{total} episodes "
                                                     f"({time.time() - t0:.1f} s)"))
+    if args.min_return is not None:
+        recorded = demos.num_trajectories
+        demos = filter_returns(demos, args.min_return)
+        log(f"vdx.demos: {demos.num_trajectories}/{recorded} episodes have return >= "
+            f"{args.min_return:g}")
     save(demos, args.out)
     r = demos.returns
     log(f"vdx.demos: wrote {args.out}: {demos.num_trajectories} trajectories, lengths "
