@@ -419,6 +419,30 @@ def test_select_derives_any_variant_from_qpos(recorded):
     assert first.shape == (1, 6) and not first[0, 4:].any()  # no action before the first step
 
 
+def test_load_states_resolves_a_config_selection(saved, recorded):
+    states = D.load_states(saved, FakePoint(previous_action=True), trajectories=(0, 1), every=5,
+                           offset=2, variant="states+previous_action")
+    expected = D.select(recorded, trajectories=(0, 1), every=5, offset=2,
+                        variant="states+previous_action")
+    np.testing.assert_allclose(states, expected, rtol=1e-6)
+    own = D.load_states(saved, FakePoint(previous_action=True), variant="states", offset=0)
+    assert own.shape == (recorded.lengths[0] // 20 + 1, 6) and not own[0, 4:].any()
+    assert D.load_states(saved, FakePoint(), offset=0).shape == (1, 4)
+    with pytest.raises(D.DemoError) as excinfo:
+        D.load_states(saved, FakePoint(), trajectories=(0,), offset=50)
+    assert "offset=50 selects no step" in one_line_error(excinfo)
+    from envs.pointmass import PointMass
+    with pytest.raises(D.DemoError) as excinfo:
+        D.load_states(saved, PointMass(), offset=0)
+    assert "'qpos' has size 2 but the config's env PointMass" in one_line_error(excinfo)
+
+
+def test_record_rejects_a_policy_of_the_wrong_action_size():
+    with pytest.raises(D.DemoError) as excinfo:
+        D.record(FakePoint(), lambda obs, goal: jnp.zeros(3), 2, jax.random.key(0))
+    assert "returns (3,)" in one_line_error(excinfo) and "of shape (2,)" in str(excinfo.value)
+
+
 def test_select_with_incompatible_env_gives_one_line_error(recorded):
     class Wider(FakePoint):
         nq = 3

@@ -188,7 +188,15 @@ def record(env, policy_fn: Callable, episodes: int, key, *, env_name: str | None
     chunk = episodes if chunk_size is None else min(_positive_int(chunk_size, "chunk_size"),
                                                     episodes)
     keys = jax.random.split(key, episodes)
-    rollout = jax.jit(jax.vmap(_episode_fn(env, policy_fn, steps)))
+    episode = _episode_fn(env, policy_fn, steps)
+    first = jax.eval_shape(env.reset, keys[0])
+    action = jax.eval_shape(policy_fn, first.obs, first.desired_goal)
+    if getattr(action, "shape", None) != (env.action_size,):
+        raise DemoError(f"policy_fn returns {getattr(action, 'shape', type(action).__name__)} "
+                        f"for one observation; accepted: policy_fn(obs, desired_goal) -> action "
+                        f"of shape ({env.action_size},), the action size of env "
+                        f"{type(env).__name__}")
+    rollout = jax.jit(jax.vmap(episode))
     parts = []
     for start in range(0, episodes, chunk):
         chunk_keys = keys[start:start + chunk]
@@ -593,6 +601,29 @@ def select_pairs(demos: Demonstrations, trajectories: Sequence[int] | None = Non
         _check_derivable(demos, env)
         states = derive_observations(demos, env, b, t)
     return np.asarray(states, np.float32), np.asarray(demos.actions[b, t], np.float32)
+
+
+def load_states(path: str | os.PathLike, env, trajectories: Sequence[int] | None = (0,),
+                every: int = 20, offset: int = 10, variant: str = "states") -> np.ndarray:
+    """What a config's demonstration settings resolve to, checked before anything trains: loads
+    and validates `path` against the env it names, then selects (`select`) in the observation
+    space of `env` (the config's env; derived from qpos/qvel where the file has them, else the
+    stored observations, which must then be of `env`'s size). DemoError when the file, the env
+    or the selection does not fit; the result has `env.observation_size` columns (+ the action
+    size for "states+previous_action" where `env` does not append the previous action)."""
+    demos = load(path)
+    derive = has_physics(env) and demos.nq + demos.nv > 0
+    check_against_env(demos, env, same_variant=not derive,
+                      env_label=f"the config's env {type(env).__name__}")
+    states = select(demos, trajectories, every, offset, variant, env=env if derive else None)
+    width = int(env.observation_size)
+    if variant == "states+previous_action" and not (derive and appends_previous_action(env)):
+        width += int(env.action_size)
+    if states.shape[1] != width:
+        raise DemoError(f"{demos.name}: the selection has states of size {states.shape[1]} but "
+                        f"the config's env {type(env).__name__} needs {width} (variant "
+                        f"{variant!r}); accepted: a variant matching the env's observation")
+    return states
 
 
 def _check_derivable(demos: Demonstrations, env) -> None:
