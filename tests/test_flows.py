@@ -113,7 +113,8 @@ def test_terms_in_x_order_single_layer(random_order):
 @pytest.mark.parametrize("random_order", [False, True])
 def test_masks(random_order):
     params = flows.init(jax.random.PRNGKey(0), 7, C, num_layers=6, hidden_sizes=(8,), random_order=random_order)
-    m = np.asarray(params.masks)
+    m = params.mask_array
+    assert isinstance(params.masks, tuple) and hash(params.masks)  # static structure, not a leaf
     assert m.shape == (6, 7) and m.dtype == np.float32
     assert set(np.unique(m)) <= {0.0, 1.0}
     np.testing.assert_array_equal(m[0::2] + m[1::2], 1.0)  # pairs alternate halves
@@ -195,7 +196,8 @@ def test_jit_vmap_grad_over_seed_axis():
     eager = jax.vmap(init)(keys)  # the other init path (no enclosing jit) gives the same params
     for a, b in zip(jax.tree_util.tree_leaves(seeds), jax.tree_util.tree_leaves(eager)):
         np.testing.assert_array_equal(a, b)
-    assert seeds.masks.shape == (3, 4, D)
+    assert seeds.mask_array.shape == (4, D)  # static: one set of masks shared by the seeds
+    assert len(jax.tree_util.tree_leaves(seeds)) == len(jax.tree_util.tree_leaves(seeds.layers))
     assert all(leaf.dtype == jnp.float32 for leaf in jax.tree_util.tree_leaves(seeds.layers))
     seeds = _jit(jax.vmap(_perturb_impl))(seeds, keys)
     x, c = _data(19)
@@ -203,7 +205,7 @@ def test_jit_vmap_grad_over_seed_axis():
     assert lp.shape == (3, x.shape[0])
     take = _jit(lambda tree, i: jax.tree_util.tree_map(lambda a: a[i], tree))
     for i in range(3):  # the vmapped result equals per-seed evaluation
-        np.testing.assert_allclose(lp[i], log_prob(take(seeds, i), x, c), rtol=0, atol=1e-5)
+        np.testing.assert_allclose(lp[i], log_prob(take(seeds, i), x, c), rtol=1e-6, atol=1e-5)
 
     def loss(params):
         return -flows.log_prob(params, x, c).mean()
@@ -213,7 +215,7 @@ def test_jit_vmap_grad_over_seed_axis():
     leaves = jax.tree_util.tree_leaves(g.layers)
     assert all(np.all(np.isfinite(leaf)) for leaf in leaves)
     assert sum(float(jnp.abs(leaf).sum()) for leaf in leaves) > 0
-    assert float(jnp.abs(g.masks).max()) == 0.0  # masks are stop_gradient-ed
+    assert g.masks == seeds.masks  # masks are structure: no gradient leaf exists for them
 
 
 # ------------------------------------------------------------------ distrax cross-check
@@ -237,7 +239,7 @@ def test_matches_distrax_masked_coupling_chain():
     # generative layer k (inverse of normalising layer k): x = exp(-s) * z - t
     gen = [
         distrax.MaskedCoupling(
-            mask=params.masks[k] == 1.0,
+            mask=params.mask_array[k] == 1.0,
             conditioner=conditioner(mlp),
             bijector=lambda st: distrax.ScalarAffine(shift=-st[1], log_scale=-st[0]),
         )

@@ -23,6 +23,7 @@ empty buffer is the caller's responsibility (no host-side check inside jit): it 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -34,7 +35,7 @@ OFFSET_DISTRIBUTIONS = ("geometric", "uniform", "final")
 
 @struct.dataclass
 class ReplayBuffer:
-    data: dict  # field name -> (rows, B, ...) arrays, fields given by an example transition
+    data: Any  # the example transition's pytree (Transition or dict) of (rows, B, ...) arrays
     episode_id: jax.Array  # (rows, B) int32; -1 = never written
     current_episode: jax.Array  # (B,) int32: episode counter of each env slot
     head: jax.Array  # () int32: next row to write
@@ -57,8 +58,8 @@ class ReplayBuffer:
 
 @struct.dataclass
 class FutureSample:
-    now: dict  # field -> (batch, ...): the transition at t
-    future: dict  # field -> (batch, ...): the transition at t + offset, same env and episode
+    now: Any  # the stored pytree, leaves (batch, ...): the transition at t
+    future: Any  # the same at t + offset, same env and episode
     offset: jax.Array  # (batch,) int32, in [0, horizon)
     weight: jax.Array  # (batch,) float32: 1 (geometric) or gamma**offset (uniform)
     horizon: jax.Array  # (batch,) int32: T, the number of offsets that were allowed
@@ -80,8 +81,8 @@ def init(example_transition: dict, num_envs: int, capacity: int,
          max_episode_length: int) -> ReplayBuffer:
     """Returns an empty buffer of `capacity // num_envs` rows of `num_envs` transitions.
 
-    `example_transition` is a flat dict field -> array (or ShapeDtypeStruct) with the per-env
-    shape, no B axis; only shapes and dtypes are used. `capacity` counts transitions over all envs
+    `example_transition` is a pytree of arrays (or ShapeDtypeStructs), a `Transition` or a dict
+    field -> array, with the per-env shape, no B axis; only shapes and dtypes are used. `capacity` counts transitions over all envs
     (a remainder of `capacity % num_envs` is dropped). `max_episode_length` bounds episode lengths
     (static): it is the future horizon of `sample_future(max_offset=None)`, and the buffer must
     hold at least two episodes per env slot so that a slot's older lap is never mistaken for the
@@ -96,15 +97,13 @@ def init(example_transition: dict, num_envs: int, capacity: int,
             f"capacity // num_envs must be >= 2 * max_episode_length (two episodes per env slot), "
             f"got capacity={capacity}, num_envs={num_envs} ({rows} rows), "
             f"max_episode_length={max_episode_length}")
-    if not isinstance(example_transition, dict) or not example_transition:
-        raise ValueError(f"example_transition must be a non-empty dict of arrays, "
-                         f"got example_transition={type(example_transition).__name__}")
-    data = {}
-    for name, leaf in example_transition.items():
-        if not isinstance(name, str):
-            raise ValueError(f"example_transition field names must be str, got {name!r}")
-        shape, dtype = _shape_dtype(leaf)
-        data[name] = jnp.zeros((rows, num_envs) + shape, dtype)
+    leaves = jax.tree_util.tree_leaves_with_path(example_transition)
+    if not leaves:
+        raise ValueError(f"example_transition must be a non-empty pytree (a Transition or a dict) "
+                         f"of arrays, got example_transition={type(example_transition).__name__}")
+    data = jax.tree.map(
+        lambda leaf: jnp.zeros((rows, num_envs) + _shape_dtype(leaf)[0], _shape_dtype(leaf)[1]),
+        example_transition)
     return ReplayBuffer(
         data=data,
         episode_id=jnp.full((rows, num_envs), -1, jnp.int32),
@@ -123,13 +122,16 @@ def add(buffer: ReplayBuffer, transition: dict, done: jax.Array) -> ReplayBuffer
     full. Each leaf is written with `dynamic_update_slice` (in place under donation).
     """
     B = buffer.num_envs
-    if set(transition) != set(buffer.data):
-        missing = sorted(set(buffer.data) - set(transition))
-        extra = sorted(set(transition) - set(buffer.data))
+    stored_paths = {_name(p): leaf for p, leaf in jax.tree_util.tree_leaves_with_path(buffer.data)}
+    given_paths = {_name(p): leaf for p, leaf in jax.tree_util.tree_leaves_with_path(transition)}
+    if (set(stored_paths) != set(given_paths)
+            or jax.tree.structure(transition) != jax.tree.structure(buffer.data)):
+        missing = sorted(set(stored_paths) - set(given_paths))
+        extra = sorted(set(given_paths) - set(stored_paths))
         raise ValueError(f"transition fields differ from the buffer's: missing {missing}, "
                          f"unexpected {extra}")
-    for name, stored in buffer.data.items():
-        leaf = transition[name]
+    for name, stored in stored_paths.items():
+        leaf = given_paths[name]
         want = (B,) + stored.shape[2:]
         if tuple(jnp.shape(leaf)) != want or jnp.result_type(leaf) != stored.dtype:
             raise ValueError(
@@ -144,7 +146,7 @@ def add(buffer: ReplayBuffer, transition: dict, done: jax.Array) -> ReplayBuffer
     def write(stored, row):
         return jax.lax.dynamic_update_index_in_dim(stored, jnp.asarray(row, stored.dtype), head, 0)
 
-    data = {name: write(stored, transition[name]) for name, stored in buffer.data.items()}
+    data = jax.tree.map(write, buffer.data, transition)
     episode_id = write(buffer.episode_id, buffer.current_episode)
     return buffer.replace(
         data=data,
@@ -186,13 +188,18 @@ def _sample_start(buffer: ReplayBuffer, key: jax.Array, batch_size: int, window:
     return t, b, u
 
 
-def _gather(buffer: ReplayBuffer, t: jax.Array, b: jax.Array) -> dict:
-    return {name: stored[t, b] for name, stored in buffer.data.items()}
+def _name(path) -> str:
+    """A leaf's field name for messages: 'obs' for a dict key or a dataclass attribute."""
+    return ".".join(str(getattr(k, "key", getattr(k, "name", k))) for k in path)
+
+
+def _gather(buffer: ReplayBuffer, t: jax.Array, b: jax.Array):
+    return jax.tree.map(lambda stored: stored[t, b], buffer.data)
 
 
 def sample_transitions(buffer: ReplayBuffer, key: jax.Array, batch_size: int,
-                       window: int | None = None) -> dict:
-    """Samples `batch_size` transitions uniformly: field -> (batch_size, ...).
+                       window: int | None = None):
+    """Samples `batch_size` transitions uniformly: the stored pytree with leaves (batch_size, ...).
 
     Over all stored transitions (the long replay buffer of Algorithm 1, used for TD), or over the
     `window` most recent ones (`window` counts transitions over all envs: the last window // B

@@ -12,9 +12,18 @@ import difflib
 
 import ml_collections
 
-LEARNERS = ("td3", "her", "uvd")
-OFFSET_DISTRIBUTIONS = ("uniform", "geometric")
-SWEEPABLE = ("actor_lr", "critic_lr", "flow_lr", "exploration_noise")
+# Every field with a fixed set of accepted values, and those values: the one list of each
+# (the modules that implement them check against these). The learners are the registry
+# `vdx.agents.LEARNERS`; the sweepable names are each learner's `HYPERPARAMETERS` plus the
+# trainer's (`vdx.train.hyperparameter_fields`).
+CHOICES = {
+    "optimizer": ("adam", "rmsprop"),
+    "critic_output": ("", "linear", "tanh"),  # "" = the learner's default
+    "her.strategy": ("future", "final"),
+    "uvd.offset_distribution": ("uniform", "geometric"),
+    "matmul_precision": ("default", "high", "highest", "bfloat16", "tensorfloat32", "float32",
+                         "bfloat16_3x", "fastest"),
+}
 
 
 def base_config() -> ml_collections.ConfigDict:
@@ -22,11 +31,12 @@ def base_config() -> ml_collections.ConfigDict:
     c.name = ""  # experiment name (runs/<name>/...); set by each experiment file
     c.env_name = "PointMass"
     c.env_kwargs = ml_collections.ConfigDict()  # keyword settings of the env constructor
-    c.learner = "uvd"  # td3 | her | uvd
+    c.learner = "uvd"  # a name of vdx.agents.LEARNERS: td3 | her | uvd
     c.seed = 0
     c.num_seeds = 1  # seeds trained side by side in one process (vmap)
     # Per-seed values of sweepable hyper-parameters (one compile serves the grid): a mapping
-    # name -> list of num_seeds numbers, e.g. {"critic_lr": [1e-4, 8e-4]}. Names: SWEEPABLE.
+    # name -> list of num_seeds numbers, e.g. {"critic_lr": [1e-4, 8e-4]}. Names: the learner's
+    # hyper-parameters and the exploration noise (vdx.train.hyperparameter_fields).
     c.sweep = ml_collections.ConfigDict()
 
     # Data collection: one train_step = env_steps_per_train_step steps of num_envs envs, then
@@ -55,7 +65,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.actor_hidden = (400, 400)
     c.critic_hidden = (400, 400)
     c.activation = "leaky_relu"
-    c.critic_output = ""  # "" = the learner's default: tanh for td3/her, linear for uvd
+    c.critic_output = ""  # "" = the learner's CRITIC_OUTPUT: tanh for td3/her, linear for uvd
     c.critic_output_scale = 50.0
     c.shuffle_goals = False  # permute goals within each critic batch (authors' Slide)
 
@@ -106,8 +116,14 @@ def _fail(field: str, value, accepted: str):
 
 def validate(c: ml_collections.ConfigDict) -> None:
     """Checks every field that can be checked without compiling; raises ConfigError."""
+    from vdx.agents import LEARNERS  # the registry (imported here: agents import this module)
     if c.learner not in LEARNERS:
         _fail("learner", c.learner, f"accepted: {', '.join(LEARNERS)}{nearest(c.learner, LEARNERS)}")
+    for field, accepted in CHOICES.items():
+        value = c[field] if "." not in field else c[field.split(".")[0]][field.split(".")[1]]
+        if value not in accepted:
+            _fail(field, value, f"accepted: {', '.join(repr(a) if not a else a for a in accepted)}"
+                                f"{nearest(str(value), accepted)}")
     for field in ("num_seeds", "num_envs", "env_steps_per_train_step", "updates_per_train_step",
                   "num_train_steps", "replay_size", "batch_size", "policy_delay", "eval_every",
                   "eval_episodes", "keep_checkpoints", "uvd.density_window", "uvd.flow_layers"):
@@ -140,25 +156,18 @@ def validate(c: ml_collections.ConfigDict) -> None:
     if c.batch_size > max(c.min_replay_size, 1):
         _fail("batch_size", c.batch_size,
               f"accepted: at most min_replay_size={c.min_replay_size} (the warm-up must hold a batch)")
-    if c.optimizer not in ("adam", "rmsprop"):
-        _fail("optimizer", c.optimizer, "accepted: adam, rmsprop")
-    if c.critic_output not in ("", "linear", "tanh"):
-        _fail("critic_output", c.critic_output, "accepted: '' (learner default), linear, tanh")
-    if c.her.strategy not in ("future", "final"):
-        _fail("her.strategy", c.her.strategy, "accepted: future, final")
     if not 0.0 <= c.her.relabel_probability <= 1.0:
         _fail("her.relabel_probability", c.her.relabel_probability, "accepted: a number in [0, 1]")
-    if c.uvd.offset_distribution not in OFFSET_DISTRIBUTIONS:
-        _fail("uvd.offset_distribution", c.uvd.offset_distribution,
-              f"accepted: {', '.join(OFFSET_DISTRIBUTIONS)}")
     if not 0.0 <= c.uvd.temporal_smoothing < 1.0:
         _fail("uvd.temporal_smoothing", c.uvd.temporal_smoothing, "accepted: a number in [0, 1)")
     if c.uvd.spatial_smoothing < 0:
         _fail("uvd.spatial_smoothing", c.uvd.spatial_smoothing, "accepted: a number >= 0")
+    from vdx.train import hyperparameter_fields
+    sweepable = tuple(hyperparameter_fields(c.learner))
     for name, values in c.sweep.items():
-        if name not in SWEEPABLE:
-            _fail(f"sweep.{name}", values,
-                  f"accepted names: {', '.join(SWEEPABLE)}{nearest(name, SWEEPABLE)}")
+        if name not in sweepable:
+            _fail(f"sweep.{name}", values, f"accepted names for learner {c.learner}: "
+                                           f"{', '.join(sweepable)}{nearest(name, sweepable)}")
         if len(values) != c.num_seeds:
             _fail(f"sweep.{name}", values, f"accepted: a list of num_seeds={c.num_seeds} numbers")
 

@@ -40,21 +40,17 @@ kept dims, which the layer leaves unchanged).
 Masks.  Layer ``2j`` transforms the first half ``[0, D//2)`` and keeps the
 rest, layer ``2j+1`` the other way round.  With ``random_order=True`` every
 pair of layers ``(2j, 2j+1)`` draws a fixed random permutation of the
-dimensions from the init key, which decides which dimensions form the halves
-(the authors' "random ordering").  Only the masks are permuted, x itself is
-never reordered, so the per-dimension terms stay in x's order.
+dimensions from ``mask_seed`` (the authors' "random ordering").  Only the
+masks are permuted, x itself is never reordered, so the per-dimension terms
+stay in x's order.
 
 Parameters.  ``FlowParams.layers`` is the trainable pytree (float32 arrays
-only): per layer a list of ``{"w": (in, out), "b": (out,)}`` dicts.
-``FlowParams.masks`` is a ``(K, D)`` float32 array and is NOT trainable; it is
-a pytree leaf only so that params can be ``vmap``-ed with a leading seed axis.
-Differentiate and optimise only the layers::
-
-    grads = jax.grad(lambda layers: loss(params.replace(layers=layers)))(params.layers)
-
-(the functions also ``stop_gradient`` the masks, so a gradient w.r.t. the full
-params has zero mask gradients, but an optimiser with weight decay would
-still move them: don't hand ``masks`` to an optimiser).
+only): per layer a list of ``{"w": (in, out), "b": (out,)}`` dicts; it is the
+only pytree leaf of ``FlowParams``.  ``FlowParams.masks`` is static structure
+(a tuple of 0/1 tuples, part of the treedef, never traced, never trained), so
+the whole ``FlowParams`` can be handed to an optimiser or ``vmap``-ed over a
+seed axis; seeds stacked together share their masks (they come from
+``mask_seed``, a Python int, not from the traced init key).
 
 The last conditioner layer is initialised to zero, so a fresh flow is the
 identity and its ``log_prob`` is the standard normal log density.
@@ -74,10 +70,12 @@ from typing import Sequence
 import flax
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 __all__ = [
     "FlowParams",
     "init",
+    "make_masks",
     "normalize",
     "normalize_and_log_det",
     "denormalize",
@@ -95,23 +93,31 @@ class FlowParams:
     """Flow parameters. ``layers`` is trainable, ``masks`` is fixed (see module doc)."""
 
     layers: list  # per coupling layer: list of {"w", "b"} dense layers (float32)
-    masks: jax.Array  # (num_layers, D) float32; 1.0 = kept (conditions), 0.0 = transformed
+    # (num_layers, D) of 0/1; 1 = kept (conditions), 0 = transformed. Static (see module doc).
+    masks: tuple = flax.struct.field(pytree_node=False)
+
+    @property
+    def mask_array(self) -> np.ndarray:
+        """The masks as a (num_layers, D) float32 numpy array."""
+        return np.asarray(self.masks, np.float32)
 
 
 # --------------------------------------------------------------------------- init
 
 
-def _make_masks(key, x_dim: int, num_layers: int, random_order: bool) -> jax.Array:
+def make_masks(x_dim: int, num_layers: int, random_order: bool, mask_seed: int = 0) -> tuple:
+    """(num_layers, D) 0/1 masks as a hashable tuple of tuples (static structure)."""
     # Even layers keep [D//2, D) and transform [0, D//2); odd layers the reverse.
-    base = (jnp.arange(x_dim) >= x_dim // 2).astype(jnp.float32)
-    pair = jnp.stack([base, 1.0 - base])  # (2, D)
+    base = (np.arange(x_dim) >= x_dim // 2).astype(np.int64)
+    pair = np.stack([base, 1 - base])  # (2, D)
     num_pairs = (num_layers + 1) // 2
-    masks = jnp.tile(pair, (num_pairs, 1))  # (2 * num_pairs, D)
+    masks = np.tile(pair, (num_pairs, 1))  # (2 * num_pairs, D)
     if random_order:
-        # one fixed permutation per pair of layers (argsort of uniforms = random permutation)
-        perms = jnp.argsort(jax.random.uniform(key, (num_pairs, x_dim)), axis=-1)
-        masks = jnp.take_along_axis(masks, jnp.repeat(perms, 2, axis=0), axis=-1)
-    return masks[:num_layers]
+        # one fixed permutation per pair of layers
+        rng = np.random.default_rng(mask_seed)
+        perms = np.stack([rng.permutation(x_dim) for _ in range(num_pairs)])
+        masks = np.take_along_axis(masks, np.repeat(perms, 2, axis=0), axis=-1)
+    return tuple(tuple(int(v) for v in row) for row in masks[:num_layers])
 
 
 def init(
@@ -121,12 +127,14 @@ def init(
     num_layers: int = 6,
     hidden_sizes: Sequence[int] = (300, 300),
     random_order: bool = False,
+    mask_seed: int = 0,
 ) -> FlowParams:
     """Initialise a conditional RealNVP that is the identity map.
 
     Each conditioner maps ``[masked x, context]`` (``x_dim + context_dim``) through
     ``hidden_sizes`` to ``2 * x_dim`` outputs (log-scale, shift); its last layer
-    is zero.  ``random_order`` permutes which dimensions form the two halves.
+    is zero.  ``random_order`` permutes which dimensions form the two halves, by a
+    permutation drawn from the Python int ``mask_seed`` (static, shared by vmapped seeds).
     """
     x_dim, context_dim, num_layers = int(x_dim), int(context_dim), int(num_layers)
     if x_dim < 2:
@@ -136,11 +144,13 @@ def init(
     if num_layers < 1:
         raise ValueError(f"num_layers must be >= 1, got num_layers={num_layers}")
     hidden_sizes = tuple(int(h) for h in hidden_sizes)
-    return _init_impl(key, x_dim, context_dim, num_layers, hidden_sizes, bool(random_order))
+    masks = make_masks(x_dim, num_layers, bool(random_order), int(mask_seed))
+    return _init_impl(key, x_dim, context_dim, num_layers, hidden_sizes, masks)
 
 
-def _init_impl(key, x_dim, context_dim, num_layers, hidden_sizes, random_order) -> FlowParams:
-    key_masks, key_layers = jax.random.split(key)
+def _init_impl(key, x_dim, context_dim, num_layers, hidden_sizes, masks) -> FlowParams:
+    _, key_layers = jax.random.split(key)  # (the first half once drew the masks; kept so
+    # a flow's weights do not change with this refactor)
     sizes = [x_dim + context_dim, *hidden_sizes]
     # torch.nn.Linear default init U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for w and b of the hidden
     # layers; one uniform draw for everything (one RNG call keeps jit/vmap compile times small).
@@ -160,7 +170,6 @@ def _init_impl(key, x_dim, context_dim, num_layers, hidden_sizes, random_order) 
         # zero last layer: s = t = 0, so a fresh flow is the identity
         mlp.append({"w": jnp.zeros((sizes[-1], 2 * x_dim), jnp.float32), "b": jnp.zeros((2 * x_dim,), jnp.float32)})
         layers.append(mlp)
-    masks = _make_masks(key_masks, x_dim, num_layers, random_order)
     return FlowParams(layers=layers, masks=masks)
 
 
@@ -184,7 +193,7 @@ def _layer_st(mlp, mask, x, context):
 
 def _prepare(params: FlowParams, x, context):
     x = jnp.asarray(x)
-    d = params.masks.shape[-1]
+    d = len(params.masks[0])
     if x.shape[-1:] != (d,):
         raise ValueError(f"x must have trailing dimension {d}, got shape {x.shape}")
     c_dim = params.layers[0][0]["w"].shape[-2] - d
@@ -199,7 +208,7 @@ def _prepare(params: FlowParams, x, context):
     batch = jnp.broadcast_shapes(x.shape[:-1], context.shape[:-1])
     x = jnp.broadcast_to(x.astype(dtype), batch + (d,))
     context = jnp.broadcast_to(context.astype(dtype), batch + (c_dim,))
-    masks = jax.lax.stop_gradient(params.masks).astype(dtype)
+    masks = jnp.asarray(params.mask_array, dtype)
     return x, context, masks
 
 
@@ -255,7 +264,7 @@ def sample(params: FlowParams, key, context, n: int) -> jax.Array:
     (dtype of the params/context), mapped through ``denormalize``.  ``context`` may be
     ``None`` for a flow with ``context_dim == 0`` (then the result is ``(n, D)``).
     """
-    d = params.masks.shape[-1]
+    d = len(params.masks[0])
     if context is None:
         c_dim = params.layers[0][0]["w"].shape[-2] - d
         context = jnp.zeros((c_dim,), params.layers[0][0]["w"].dtype)

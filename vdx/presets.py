@@ -12,8 +12,7 @@ from vdx.config import base_config
 
 
 def _learner_defaults(c: ml_collections.ConfigDict, learner: str) -> ml_collections.ConfigDict:
-    c.learner = learner
-    c.critic_output = "linear" if learner == "uvd" else "tanh"
+    c.learner = learner  # (its own defaults, e.g. the critic head, live in its module)
     return c
 
 

@@ -6,14 +6,24 @@ the same episode (offsets j in [0, T), j = 0 being the goal achieved right after
 the last achieved goal of the episode stored so far. The reward is recomputed by the env's own
 reward function r = env.compute_reward(achieved_goal_{t+1}, relabelled goal). The paper's
 section 3.1 explains why this is biased in stochastic domains (hindsight bias).
+
+As a learner: TD3 (`vdx.agents.td3`) whose critic batch is a (transition, future transition)
+pair sample, relabelled before the TD target y = r + gamma (1 - terminated) min_i Q'_i(s', a').
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 
-STRATEGIES = ("future", "final")
+import envs
+from vdx.agents import td3
+from vdx.agents.base import Learner, Sample
+
+HYPERPARAMETERS = td3.HYPERPARAMETERS
+# her.strategy -> the buffer's offset distribution of the relabelling goal
+OFFSETS = {"future": "uniform", "final": "final"}
 
 
 def relabel(key: jax.Array, desired_goal: jax.Array, future_achieved_goal: jax.Array,
@@ -21,3 +31,30 @@ def relabel(key: jax.Array, desired_goal: jax.Array, future_achieved_goal: jax.A
     """Each row's goal replaced by `future_achieved_goal` with probability `probability`."""
     replace = jax.random.uniform(key, desired_goal.shape[:-1]) < probability
     return jnp.where(replace[..., None], future_achieved_goal, desired_goal)
+
+
+def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
+    c = config
+    ac = td3.make_actor_critic(c, env)
+    critic_sample = Sample(batch_size=c.batch_size, future=True,
+                           offsets=OFFSETS[c.her.strategy], max_offset=None, gamma=c.gamma)
+
+    def update(params, draw, keys, update_index):
+        _, batch_key, target_key = keys
+        sample_key, relabel_key, shuffle_key = jax.random.split(batch_key, 3)
+        sample = draw("critic", sample_key)
+        batch = sample.now
+        goal = relabel(relabel_key, batch.desired_goal, sample.future.next_achieved_goal,
+                       c.her.relabel_probability)
+        goal, reward = td3.critic_batch(c, env, batch, goal, shuffle_key, True)
+        return td3.learn(ac, params, batch, goal,
+                         lambda bootstrap, s2, a2: (reward + bootstrap, {}),
+                         target_key, update_index, c.actor_burnin)
+
+    return Learner(
+        name="her", samples={"critic": critic_sample}, losses=("critic_loss", "actor_loss"),
+        init=lambda keys, hparams: td3.init_state(ac, env, keys[0], hparams),
+        update=update,
+        act=lambda params, obs, goal, behaviour: td3.act(ac, params, obs, goal, behaviour,
+                                                         c.explore_with_target_policy),
+        summarize=td3.summarize)

@@ -10,52 +10,32 @@ module holds everything else:
   `policy_delay` critic updates once the actor's burn-in is over, with the Polyak target updates
   theta' <- (1 - tau) theta' + tau theta on the same delayed schedule (the critic's target also
   during the actor's burn-in); `actor_loss` is reported as 0 where no actor step happened;
-- optimisers chosen in config (Adam or RMSprop; the authors' code used RMSprop), with the learning
-  rate a pytree leaf of the optimiser state (`optax.inject_hyperparams`) so one compiled program
-  serves a grid of learning rates.
+- optimisers from `vdx.optim` (Adam or RMSprop, the learning rate a sweepable leaf).
 
 Networks see the goal-conditioned state `concat(desired_goal, obs)` (reference protocol).
+
+As a learner (`make`): the critic regresses to y = r + gamma (1 - terminated) min_i Q'_i(s', a')
+on uniform transitions with the env's sparse reward. `her` and `uvd` reuse `make_actor_critic`,
+`init_state`, `act` and `learn` with their own batches and targets.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import optax
 from flax import struct
 
-from vdx import networks
+import envs
+from vdx import networks, optim
+from vdx.agents.base import Learner, Sample, Transition
 
-OPTIMIZERS = ("adam", "rmsprop")
-
-
-def make_optimizer(name: str, learning_rate: float | jax.Array, weight_decay: float = 0.0
-                   ) -> optax.GradientTransformation:
-    """Adam or RMSprop whose learning rate lives in the optimiser state (a sweepable leaf).
-
-    RMSprop follows torch's defaults (decay 0.99, eps 1e-8) as the authors used torch; weight
-    decay is L2 added to the gradient (torch's `weight_decay`)."""
-    if name not in OPTIMIZERS:
-        raise ValueError(f"optimizer={name!r} is not known; accepted: {', '.join(OPTIMIZERS)}")
-
-    def build(learning_rate):
-        base = (optax.adam(learning_rate) if name == "adam"
-                else optax.rmsprop(learning_rate, decay=0.99, eps=1e-8))
-        if weight_decay:
-            return optax.chain(optax.add_decayed_weights(weight_decay), base)
-        return base
-
-    return optax.inject_hyperparams(build)(learning_rate=learning_rate)
-
-
-def set_learning_rate(opt_state, learning_rate: jax.Array):
-    """Returns `opt_state` (of `make_optimizer`) with its learning-rate leaf replaced."""
-    hyperparams = dict(opt_state.hyperparams, learning_rate=jnp.asarray(learning_rate, jnp.float32))
-    return opt_state._replace(hyperparams=hyperparams)
-
+HYPERPARAMETERS = {"actor_lr": "actor_lr", "critic_lr": "critic_lr"}
+CRITIC_OUTPUT = "tanh"  # the default critic head of td3 and her (rewards in [-1/(1-gamma), 0])
 
 @dataclasses.dataclass(frozen=True)
 class ActorCritic:
@@ -89,6 +69,25 @@ class ActorCriticState:
     critic_opt: Any
 
 
+def goal_state(obs: jax.Array, goal: jax.Array) -> jax.Array:
+    """The networks' input: concat(goal, obs) (the authors' layout)."""
+    return jnp.concatenate([goal, obs], axis=-1)
+
+
+def make_actor_critic(config: ml_collections.ConfigDict, env: envs.Env,
+                      default_critic_output: str = CRITIC_OUTPUT) -> ActorCritic:
+    """The actor, twin critics and optimisers of `config` (`critic_output` "" = the default)."""
+    c = config
+    return ActorCritic(
+        actor=networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation),
+        critic=networks.TwinCritic(tuple(c.critic_hidden), c.activation,
+                                   c.critic_output or default_critic_output, c.critic_output_scale),
+        actor_optimizer=optim.make_optimizer(c.optimizer, c.actor_lr),
+        critic_optimizer=optim.make_optimizer(c.optimizer, c.critic_lr),
+        gamma=c.gamma, tau=c.tau, policy_delay=c.policy_delay, target_noise=c.target_noise,
+        target_noise_clip=c.target_noise_clip)
+
+
 def init(ac: ActorCritic, key: jax.Array, state_size: int, action_size: int,
          actor_lr: jax.Array, critic_lr: jax.Array) -> ActorCriticState:
     actor_key, critic_key = jax.random.split(key)
@@ -96,8 +95,8 @@ def init(ac: ActorCritic, key: jax.Array, state_size: int, action_size: int,
     action = jnp.zeros((action_size,), jnp.float32)
     actor = ac.actor.init(actor_key, state)["params"]
     critic = ac.critic.init(critic_key, state, action)["params"]
-    actor_opt = set_learning_rate(ac.actor_optimizer.init(actor), actor_lr)
-    critic_opt = set_learning_rate(ac.critic_optimizer.init(critic), critic_lr)
+    actor_opt = optim.set_learning_rate(ac.actor_optimizer.init(actor), actor_lr)
+    critic_opt = optim.set_learning_rate(ac.critic_optimizer.init(critic), critic_lr)
     copy = lambda tree: jax.tree.map(jnp.copy, tree)  # own buffers, so the state can be donated
     return ActorCriticState(actor=actor, critic=critic, target_actor=copy(actor),
                             target_critic=copy(critic), actor_opt=actor_opt, critic_opt=critic_opt)
@@ -118,13 +117,6 @@ def bootstrap_value(ac: ActorCritic, params: ActorCriticState, next_state: jax.A
     next_action = target_action(ac, params.target_actor, next_state, key)
     next_q = jnp.min(ac.q_values(params.target_critic, next_state, next_action), axis=0)
     return ac.gamma * (1.0 - terminated) * next_q, next_action
-
-
-def td_target(ac: ActorCritic, params: ActorCriticState, reward: jax.Array,
-              next_state: jax.Array, terminated: jax.Array, key: jax.Array) -> jax.Array:
-    """Clipped double-Q target y = r + gamma (1 - terminated) min_i Q'_i(s', a')."""
-    bootstrap, _ = bootstrap_value(ac, params, next_state, terminated, key)
-    return reward + bootstrap
 
 
 def critic_loss(ac: ActorCritic, critic_params, state: jax.Array, action: jax.Array,
@@ -149,17 +141,15 @@ def update(ac: ActorCritic, params: ActorCriticState, state: jax.Array, action: 
            ) -> tuple[ActorCriticState, dict]:
     """One critic step towards `target`; every `policy_delay`-th update (counted by
     `update_index`) and when `actor_enabled`, one actor step and the Polyak target updates."""
-    (loss, q_mean), grads = jax.value_and_grad(
-        lambda c: critic_loss(ac, c, state, action, target), has_aux=True)(params.critic)
-    updates, critic_opt = ac.critic_optimizer.update(grads, params.critic_opt, params.critic)
-    params = params.replace(critic=optax.apply_updates(params.critic, updates),
-                            critic_opt=critic_opt)
+    critic, critic_opt, loss, q_mean = optim.gradient_step(
+        lambda c: critic_loss(ac, c, state, action, target), params.critic, params.critic_opt,
+        ac.critic_optimizer)
+    params = params.replace(critic=critic, critic_opt=critic_opt)
 
     def actor_step(p: ActorCriticState) -> tuple[ActorCriticState, jax.Array]:
-        a_loss, a_grads = jax.value_and_grad(
-            lambda a: actor_loss(ac, a, p.critic, state))(p.actor)
-        a_updates, actor_opt = ac.actor_optimizer.update(a_grads, p.actor_opt, p.actor)
-        actor = optax.apply_updates(p.actor, a_updates)
+        actor, actor_opt, a_loss, _ = optim.gradient_step(
+            lambda a: (actor_loss(ac, a, p.critic, state), None), p.actor, p.actor_opt,
+            ac.actor_optimizer)
         return p.replace(actor=actor, actor_opt=actor_opt,
                          target_actor=polyak(p.target_actor, actor, ac.tau)), a_loss
 
@@ -176,3 +166,76 @@ def update(ac: ActorCritic, params: ActorCriticState, state: jax.Array, action: 
     metrics = {"critic_loss": loss, "q_mean": q_mean, "actor_loss": a_loss,
                "actor_updated": do_actor.astype(jnp.float32)}
     return params, metrics
+
+
+# ------------------------------------------------------------------ the learner
+def summarize(metrics) -> dict:
+    """Means over the updates of a train step; `actor_loss` over the updates that stepped it."""
+    n_actor = jnp.maximum(jnp.sum(metrics["actor_updated"]), 1.0)
+    mean = {k: jnp.mean(v) for k, v in metrics.items()}
+    mean["actor_loss"] = jnp.sum(metrics["actor_loss"]) / n_actor
+    return mean
+
+
+def init_state(ac: ActorCritic, env: envs.Env, key: jax.Array, hparams) -> ActorCriticState:
+    """`init` for the goal-conditioned state size of `env`, learning rates from `hparams`."""
+    return init(ac, key, env.observation_size + env.goal_size, env.action_size,
+                hparams["actor_lr"], hparams["critic_lr"])
+
+
+def act(ac: ActorCritic, params: ActorCriticState, obs: jax.Array, goal: jax.Array,
+        behaviour: bool, explore_with_target_policy: bool) -> jax.Array:
+    """mu(concat(goal, obs)); the behaviour policy is the target actor mu' when configured."""
+    actor = params.target_actor if behaviour and explore_with_target_policy else params.actor
+    return ac.policy(actor, goal_state(obs, goal))
+
+
+def learn(ac: ActorCritic, params: ActorCriticState, batch: Transition, goal: jax.Array,
+          target_fn: Callable[[jax.Array, jax.Array, jax.Array], tuple[jax.Array, dict]],
+          key: jax.Array, update_index: jax.Array, actor_burnin: int
+          ) -> tuple[ActorCriticState, dict]:
+    """One TD3 update on `batch` conditioned on `goal`, the critic regressing to
+    `target_fn(bootstrap, s', a') -> (y, extra metrics)` with bootstrap = gamma (1 - terminated)
+    min_i Q'_i(s', a'), a' the smoothed target action."""
+    s, s2 = goal_state(batch.obs, goal), goal_state(batch.next_obs, goal)
+    bootstrap, next_action = bootstrap_value(ac, params, s2, batch.terminated, key)
+    target, metrics = target_fn(bootstrap, s2, next_action)
+    params, ac_metrics = update(ac, params, s, batch.action, target, update_index,
+                                update_index >= actor_burnin)
+    metrics = {**metrics, **ac_metrics, "target_mean": jnp.mean(target)}
+    return params, metrics
+
+
+def critic_batch(config: ml_collections.ConfigDict, env: envs.Env, batch: Transition,
+                 goal: jax.Array, key: jax.Array, recompute_reward: bool):
+    """(goal, reward) of a critic batch: goals optionally permuted within the batch
+    (`shuffle_goals`, the authors' Slide setting), rewards the stored ones or recomputed by the
+    env for the (relabelled or shuffled) goal."""
+    if config.shuffle_goals:
+        goal = jax.random.permutation(key, goal, axis=0)
+    if recompute_reward or config.shuffle_goals:
+        return goal, env.compute_reward(batch.next_achieved_goal, goal)
+    return goal, batch.reward
+
+
+def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
+    """TD3 on the env's sparse reward: y = r + gamma (1 - terminated) min_i Q'_i(s', a')."""
+    c = config
+    ac = make_actor_critic(c, env)
+
+    def update(params, draw, keys, update_index):
+        _, batch_key, target_key = keys  # (the first is uvd's density key: common random numbers)
+        sample_key, _, shuffle_key = jax.random.split(batch_key, 3)
+        batch = draw("critic", sample_key)
+        goal, reward = critic_batch(c, env, batch, batch.desired_goal, shuffle_key, False)
+        return learn(ac, params, batch, goal, lambda bootstrap, s2, a2: (reward + bootstrap, {}),
+                     target_key, update_index, c.actor_burnin)
+
+    return Learner(
+        name="td3", samples={"critic": Sample(batch_size=c.batch_size)},
+        losses=("critic_loss", "actor_loss"),
+        init=lambda keys, hparams: init_state(ac, env, keys[0], hparams),
+        update=update,
+        act=lambda params, obs, goal, behaviour: act(ac, params, obs, goal, behaviour,
+                                                     c.explore_with_target_policy),
+        summarize=summarize)

@@ -23,10 +23,20 @@ appendix D) when `average_logits`. F' is a frozen copy of the flow refreshed eve
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
+import ml_collections
+from flax import struct
 
-from vdx import flows
+import envs
+from vdx import flows, optim
+from vdx.agents import td3
+from vdx.agents.base import Learner, Sample
+
+HYPERPARAMETERS = {**td3.HYPERPARAMETERS, "flow_lr": "uvd.flow_lr"}
+CRITIC_OUTPUT = "linear"  # densities are unbounded above: no tanh head
 
 
 def flow_nll(flow_params: flows.FlowParams, target: jax.Array, context: jax.Array,
@@ -49,3 +59,80 @@ def bounded_target(bootstrap: jax.Array, density: jax.Array,
     if temporal_smoothing:
         return temporal_smoothing * bootstrap + (1.0 - temporal_smoothing) * bound
     return bound
+
+
+@struct.dataclass
+class State:
+    ac: td3.ActorCriticState  # actor, twin critics, their targets and optimiser states
+    flow: flows.FlowParams  # F(x | s, a), trained on the recent window
+    target_flow: flows.FlowParams  # F', the frozen copy used in the critic's target
+    flow_opt: Any  # optimiser state of the flow
+
+
+def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
+    """TD3 whose critic regresses to the density-bounded target (eqs. 3-4), the flow updated
+    first in every update on (transition, future transition) pairs of the recent window."""
+    c, u = config, config.uvd
+    ac = td3.make_actor_critic(c, env, default_critic_output=CRITIC_OUTPUT)
+    flow_optimizer = optim.make_optimizer(c.optimizer, u.flow_lr, u.flow_weight_decay)
+    state_size = env.observation_size + env.goal_size
+    samples = {
+        "critic": Sample(batch_size=c.batch_size),
+        "density": Sample(batch_size=c.batch_size, future=True, offsets=u.offset_distribution,
+                          max_offset=u.sequence_length or None, window=u.density_window,
+                          gamma=c.gamma),
+    }
+
+    def init(keys, hparams):
+        ac_key, flow_key = keys
+        flow = flows.init(flow_key, env.density_target_size, state_size + env.action_size,
+                          num_layers=u.flow_layers, hidden_sizes=tuple(u.flow_hidden),
+                          random_order=u.flow_random_order, mask_seed=c.seed)
+        flow_opt = optim.set_learning_rate(flow_optimizer.init(flow), hparams["flow_lr"])
+        return State(ac=td3.init_state(ac, env, ac_key, hparams), flow=flow,
+                     target_flow=jax.tree.map(jnp.copy, flow), flow_opt=flow_opt)
+
+    def flow_update(state: State, draw, key, update_index):
+        sample_key, noise_key = jax.random.split(key)
+        sample = draw("density", sample_key)
+        now = sample.now
+        context = jnp.concatenate([td3.goal_state(now.obs, now.desired_goal), now.action], -1)
+        target = env.density_target(sample.future.next_achieved_goal, now.obs)
+        if u.spatial_smoothing:
+            target = target + u.spatial_smoothing * jax.random.normal(noise_key, target.shape)
+        flow, flow_opt, nll, _ = optim.gradient_step(
+            lambda f: (flow_nll(f, target, context, sample.weight), None), state.flow,
+            state.flow_opt, flow_optimizer)
+        refresh = (update_index + 1) % u.flow_target_period == 0
+        target_flow = jax.tree.map(lambda new, old: jnp.where(refresh, new, old), flow,
+                                   state.target_flow)
+        return state.replace(flow=flow, flow_opt=flow_opt, target_flow=target_flow), nll
+
+    def update(state: State, draw, keys, update_index):
+        flow_key, batch_key, target_key = keys
+        state, nll = flow_update(state, draw, flow_key, update_index)
+        sample_key, _, shuffle_key = jax.random.split(batch_key, 3)
+        batch = draw("critic", sample_key)
+        goal, _ = td3.critic_batch(c, env, batch, batch.desired_goal, shuffle_key, False)
+        bound_at = env.density_target(goal, batch.next_obs)
+
+        def target_fn(bootstrap, s2, next_action):
+            density = density_value(state.target_flow, bound_at,
+                                    jnp.concatenate([s2, next_action], -1), u.reward_factor,
+                                    u.average_logits)
+            target = bounded_target(bootstrap, density, u.temporal_smoothing)
+            return target, {"flow_nll": nll,
+                            "bound_active_fraction": jnp.mean((density > bootstrap)
+                                                              .astype(jnp.float32)),
+                            "density_value": jnp.mean(density)}
+
+        ac_state, metrics = td3.learn(ac, state.ac, batch, goal, target_fn, target_key,
+                                      update_index, c.actor_burnin)
+        return state.replace(ac=ac_state), metrics
+
+    return Learner(
+        name="uvd", samples=samples, losses=("critic_loss", "actor_loss", "flow_nll"),
+        init=init, update=update,
+        act=lambda state, obs, goal, behaviour: td3.act(ac, state.ac, obs, goal, behaviour,
+                                                        c.explore_with_target_policy),
+        summarize=td3.summarize)
