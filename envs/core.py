@@ -164,7 +164,7 @@ def make(name: str, **kwargs) -> Env:
 
 def _import_all() -> None:
     import importlib
-    for module in ("envs.cliffwalk", "envs.pointmass", "envs.fetch"):
+    for module in ("envs.cliffwalk", "envs.pointmass", "envs.fetch", "envs.locomotion"):
         try:
             importlib.import_module(module)
         except ModuleNotFoundError as e:  # a room not built yet

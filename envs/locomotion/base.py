@@ -1,0 +1,520 @@
+"""MuJoCo locomotion (gymnasium's HalfCheetah, Hopper, Walker2d, Ant, Humanoid -v5) on MJX.
+
+The models are gymnasium's -v5 XMLs, copied unchanged into `envs/assets/locomotion_*.xml`. The
+semantics are gymnasium's `*_v5.py` (read off gymnasium 1.4.0):
+
+- action: passed to `data.ctrl` as given (not clipped; MuJoCo clamps it to the actuators'
+  ctrlrange, and the control cost is computed on the action as given, as gymnasium does), then
+  `frame_skip` physics steps (HalfCheetah 5 x 10 ms, Hopper / Walker2d 4 x 2 ms, Ant 5 x 10 ms,
+  Humanoid 5 x 3 ms).
+- observation, reward terms and their default weights, healthy ranges (strict or inclusive
+  bounds as in gymnasium), termination when unhealthy, reset noise: as in gymnasium (see each
+  class). Velocities for the forward reward use gymnasium's quantities *after* `mj_step`, i.e.
+  the body positions / centre of mass held in `mjx.Data` from the last forward evaluation of the
+  step (one integrator stage behind qpos), exactly what gymnasium's `data.xpos` / `data.xipos`
+  hold; Ant's and Humanoid's contact costs use `cfrc_ext` from `rne_postconstraint` on that same
+  data, as gymnasium's `mj_rnePostConstraint` call does.
+- `State.done` once `episode_length` (1000) steps are taken (truncation: `terminated=0`) or on
+  unhealthy termination (`terminated=1`). `step` never resets (`envs.core.step_with_auto_reset`
+  does). Goal-less: `goal_size == 0`, `success == 0`.
+
+Departures (measured in tests/test_locomotion.py and docs/design.md, "Locomotion envs"):
+
+- The observation is a pure function of (qpos, qvel, previous action): `observe`. Where it needs
+  derived quantities (Ant's contact forces; Humanoid's cinert, cvel, qfrc_actuator, cfrc_ext) they
+  are computed by a forward pass at the *new* state; gymnasium reads them from the last integrator
+  stage of the step (a few ms stale). qpos / qvel terms are identical.
+- Solver: Newton with few iterations (MJX has no PGS, gymnasium's Humanoid uses PGS 50);
+  iterations per env in `default_solver`. Integrator: the model's (RK4 except HalfCheetah, Euler)
+  unless `integrator="euler"` is asked (4x cheaper, a real change of dynamics; see the doc).
+- float32 (MJX) instead of float64.
+
+Extra hooks: `physics(state) -> (qpos, qvel)`, `observe(qpos, qvel, previous_action) -> obs`,
+`nq`, `nv`, `metrics(state) -> dict` (the reward terms of the last step; they live in
+`state.data.metrics` because `envs.core.State` has no metrics field).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from envs.core import Env, State, make_state
+
+ASSETS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "assets")
+
+_INTEGRATORS = {"rk4": mujoco.mjtIntegrator.mjINT_RK4, "euler": mujoco.mjtIntegrator.mjINT_EULER}
+_CONTACTS = ("all", "floor")
+
+
+@struct.dataclass
+class LocomotionData:
+    """`State.data` of a locomotion env: the MJX physics, the previously executed action (zeros
+    after a reset) and the reward terms of the last step (zeros after a reset)."""
+    physics: mjx.Data
+    previous_action: jax.Array  # (nu,) float32
+    metrics: dict[str, jax.Array]  # name -> () float32
+
+
+def _f32(x) -> jax.Array:
+    return jnp.asarray(x, jnp.float32)
+
+
+class LocomotionEnv(Env):
+    """One gymnasium -v5 locomotion task on MJX; subclasses fix the task.
+
+    Settings common to every task are keyword arguments of `__init__`; task-specific ones (reward
+    weights, healthy ranges, observation switches) are the keys of the class's `defaults`, with
+    gymnasium's default values, and are passed as keyword arguments too.
+    """
+
+    episode_length = 1000
+    # Set by subclasses.
+    xml: str
+    frame_skip: int
+    defaults: dict[str, Any]
+    default_solver: tuple[int, int]  # Newton (iterations, line-search iterations)
+    reset_noise_scale_default: float
+    qvel_noise: str  # "uniform" (U(-s, s)) or "normal" (s * N(0, 1)), as gymnasium's reset_model
+    metric_names: tuple[str, ...]
+
+    def __init__(self, *, previous_action: bool = False, episode_length: int = 1000,
+                 reset_noise_scale: float | None = None, integrator: str | None = None,
+                 solver_iterations: int | None = None, ls_iterations: int | None = None,
+                 contacts: str = "all", **task_settings):
+        """Settings (defaults are gymnasium's unless said otherwise):
+
+        previous_action: append the previously executed action (zeros after a reset) to the
+            observation (the paper's "states + previous action" variant).
+        episode_length: steps before truncation (done=1, terminated=0), 1000.
+        reset_noise_scale: scale of the reset noise on qpos and qvel (per task, gymnasium's).
+        integrator: "rk4" or "euler"; default the model's (RK4; HalfCheetah: Euler).
+        solver_iterations / ls_iterations: MuJoCo Newton solver iterations and line-search
+            iterations; default per task (`default_solver`; gymnasium's C MuJoCo uses 100 / 50,
+            Humanoid PGS 50).
+        contacts: "all" (the model's collision pairs) or "floor" (only geom-floor contacts; drops
+            Hopper's and Humanoid's self-collisions, which the other models do not have).
+        **task_settings: the task's `defaults` (reward weights, healthy ranges, observation
+            switches, `terminate_when_unhealthy`, ...).
+        """
+        unknown = sorted(set(task_settings) - set(self.defaults))
+        if unknown:
+            raise ValueError(f"{type(self).__name__}: unknown setting {unknown[0]!r}; accepted: "
+                             + ", ".join(["previous_action", "episode_length", "reset_noise_scale",
+                                          "integrator", "solver_iterations", "ls_iterations",
+                                          "contacts", *sorted(self.defaults)]))
+        self.settings = {**self.defaults, **task_settings}
+        self.previous_action = bool(previous_action)
+        self.episode_length = int(episode_length)
+        if self.episode_length < 1:
+            raise ValueError(f"episode_length={episode_length!r} must be >= 1")
+        self.reset_noise_scale = float(self.reset_noise_scale_default if reset_noise_scale is None
+                                       else reset_noise_scale)
+        if integrator is not None and integrator not in _INTEGRATORS:
+            raise ValueError(f"integrator={integrator!r}; accepted: {', '.join(_INTEGRATORS)}")
+        if contacts not in _CONTACTS:
+            raise ValueError(f"contacts={contacts!r}; accepted: {', '.join(_CONTACTS)}")
+        self.contacts = contacts
+        it, ls = self.default_solver
+        self.solver_iterations = int(it if solver_iterations is None else solver_iterations)
+        self.ls_iterations = int(ls if ls_iterations is None else ls_iterations)
+        if self.solver_iterations < 1 or self.ls_iterations < 1:
+            raise ValueError(f"solver_iterations={self.solver_iterations} and ls_iterations="
+                             f"{self.ls_iterations} must be >= 1")
+        self._check_settings()
+
+        mj_model = mujoco.MjModel.from_xml_path(os.path.join(ASSETS, self.xml))
+        if integrator is not None:
+            mj_model.opt.integrator = _INTEGRATORS[integrator]
+        self.integrator = {v: k for k, v in _INTEGRATORS.items()}[int(mj_model.opt.integrator)]
+        mj_model.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
+        mj_model.opt.iterations = self.solver_iterations
+        mj_model.opt.ls_iterations = self.ls_iterations
+        if contacts == "floor":
+            body_geoms = mj_model.geom_bodyid != 0
+            mj_model.geom_conaffinity[body_geoms] = 0
+        self.mj_model = mj_model
+        self.mjx_model = mjx.put_model(mj_model)
+        self._data0 = mjx.make_data(self.mjx_model)
+        self._init_qpos = np.asarray(mj_model.qpos0, np.float32)
+        self._init_qvel = np.zeros(mj_model.nv, np.float32)
+        self.dt = float(mj_model.opt.timestep * self.frame_skip)
+        self._renderer = None
+
+    def _check_settings(self) -> None:
+        """Validates task settings (subclasses extend)."""
+
+    # ----------------------------------------------------------------------------------- sizes
+    @property
+    def action_size(self) -> int:
+        return int(self.mj_model.nu)
+
+    @property
+    def nq(self) -> int:
+        return int(self.mj_model.nq)
+
+    @property
+    def nv(self) -> int:
+        return int(self.mj_model.nv)
+
+    @property
+    def action_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) of gymnasium's action space (the actuators' ctrlrange)."""
+        r = np.asarray(self.mj_model.actuator_ctrlrange, np.float32)
+        return r[:, 0], r[:, 1]
+
+    # ------------------------------------------------------------------------ task hooks (abc)
+    needs_forward = False  # whether the observation needs a forward pass (derived quantities)
+
+    def _base_obs(self, qpos: jax.Array, qvel: jax.Array, data: mjx.Data | None) -> jax.Array:
+        """The task's observation without the previous action; `data` is a forward-evaluated
+        (and `rne_postconstraint`-ed) Data at (qpos, qvel) when `needs_forward`, else None."""
+        raise NotImplementedError
+
+    def _xy(self, data: mjx.Data) -> jax.Array:
+        """The (x,) or (x, y) position whose finite difference is the forward velocity."""
+        return data.qpos[:1]
+
+    def _healthy(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
+        """1.0 where the state is healthy (float32 scalar)."""
+        return jnp.ones((), jnp.float32)
+
+    def _terms(self, before: mjx.Data, after: mjx.Data, action: jax.Array,
+               healthy: jax.Array) -> dict[str, jax.Array]:
+        """Reward terms (signed, summing to the reward) and logged quantities."""
+        raise NotImplementedError
+
+    reward_names: tuple[str, ...] = ()
+
+    # ------------------------------------------------------------------------- observation
+    def _forwarded(self, qpos, qvel, ctrl) -> mjx.Data:
+        d = self._data0.replace(qpos=_f32(qpos), qvel=_f32(qvel), ctrl=_f32(ctrl))
+        d = mjx.forward(self.mjx_model, d)
+        return mjx.rne_postconstraint(self.mjx_model, d)
+
+    def _obs(self, qpos, qvel, previous_action, data) -> jax.Array:
+        obs = self._base_obs(_f32(qpos), _f32(qvel), data)
+        if self.previous_action:
+            obs = jnp.concatenate([obs, _f32(previous_action)])
+        return _f32(obs)
+
+    def observe(self, qpos: jax.Array, qvel: jax.Array, previous_action: jax.Array) -> jax.Array:
+        """This env variant's observation of the physical state (qpos, qvel) reached by executing
+        `previous_action` (zeros after a reset); pure, jittable, unbatched. `step` and `reset`
+        return exactly this."""
+        data = self._forwarded(qpos, qvel, previous_action) if self.needs_forward else None
+        return self._obs(qpos, qvel, previous_action, data)
+
+    def physics(self, state: State) -> tuple[jax.Array, jax.Array]:
+        """(qpos, qvel) of an unbatched state."""
+        return state.data.physics.qpos, state.data.physics.qvel
+
+    def metrics(self, state: State) -> dict[str, jax.Array]:
+        """Reward terms and logged quantities of the step that produced `state`."""
+        return state.data.metrics
+
+    # ------------------------------------------------------------------------------ reset/step
+    def reset(self, key: jax.Array) -> State:
+        key, kq, kv = jax.random.split(key, 3)
+        s = self.reset_noise_scale
+        qpos = self._init_qpos + jax.random.uniform(kq, (self.nq,), jnp.float32, -s, s)
+        if self.qvel_noise == "uniform":
+            qvel = self._init_qvel + jax.random.uniform(kv, (self.nv,), jnp.float32, -s, s)
+        else:
+            qvel = self._init_qvel + s * jax.random.normal(kv, (self.nv,), jnp.float32)
+        return self.reset_to(qpos, qvel, key)
+
+    def reset_to(self, qpos: jax.Array, qvel: jax.Array, key: jax.Array) -> State:
+        """The episode start at (qpos, qvel): controls zero, kinematics evaluated (gymnasium's
+        `set_state`), previous action zeros, metrics zeros."""
+        zeros = jnp.zeros(self.action_size, jnp.float32)
+        d = self._forwarded(qpos, qvel, zeros)
+        d = d.replace(qacc_warmstart=jnp.zeros_like(d.qacc_warmstart))
+        obs = self._obs(d.qpos, d.qvel, zeros, d if self.needs_forward else None)
+        metrics = {k: jnp.zeros((), jnp.float32) for k in self.metric_names}
+        metrics["x_position"] = d.qpos[0]
+        data = LocomotionData(physics=d, previous_action=zeros, metrics=metrics)
+        return make_state(data, obs, jnp.zeros(0), jnp.zeros(0), key)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        action = _f32(action)
+        before = state.data.physics
+        d = before.replace(ctrl=action)
+        d = jax.lax.fori_loop(0, self.frame_skip, lambda _, x: mjx.step(self.mjx_model, x), d)
+        healthy = self._healthy(d.qpos, d.qvel)
+        terms = self._terms(before, d, action, healthy)
+        reward = sum(terms[k] for k in self.reward_names)
+        metrics = {k: _f32(terms[k]) for k in self.metric_names}
+        terminate = self.settings.get("terminate_when_unhealthy", False)
+        terminated = (1.0 - healthy) if terminate else jnp.zeros((), jnp.float32)
+        step_count = state.step_count + 1
+        done = jnp.maximum(terminated, (step_count >= self.episode_length).astype(jnp.float32))
+        obs = self.observe(d.qpos, d.qvel, action)
+        data = LocomotionData(physics=d, previous_action=action, metrics=metrics)
+        return make_state(data, obs, state.achieved_goal, state.desired_goal, state.key,
+                          reward=reward, done=done, terminated=terminated, step_count=step_count)
+
+    # ---------------------------------------------------------------------------------- render
+    camera: dict = {"distance": 4.0}  # gymnasium's DEFAULT_CAMERA_CONFIG (tracking omitted)
+
+    def render(self, state: State, width: int = 480, height: int = 480) -> np.ndarray:
+        """An RGB frame (height, width, 3) uint8 of one unbatched state, the camera following the
+        root body. Needs an OpenGL context (MUJOCO_GL=egl or osmesa on a headless machine)."""
+        model = self.mj_model
+        data = mujoco.MjData(model)
+        qpos, qvel = self.physics(state)
+        data.qpos[:] = np.asarray(qpos, np.float64)
+        data.qvel[:] = np.asarray(qvel, np.float64)
+        mujoco.mj_forward(model, data)
+        if self._renderer is None or (self._renderer.width, self._renderer.height) != (width,
+                                                                                     height):
+            model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+            model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+            try:
+                self._renderer = mujoco.Renderer(model, height=height, width=width)
+            except Exception as e:  # no GL context on this machine
+                raise RuntimeError(
+                    f"{type(self).__name__}.render needs an OpenGL context, which this machine "
+                    f"could not create ({type(e).__name__}: {e}); on a headless machine set "
+                    "MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (CPU) before importing mujoco.") from e
+        cam = mujoco.MjvCamera()
+        cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+        cam.trackbodyid = 1
+        cam.distance = self.camera.get("distance", 4.0)
+        cam.elevation = self.camera.get("elevation", -20.0)
+        cam.azimuth = self.camera.get("azimuth", 90.0)
+        self._renderer.update_scene(data, camera=cam)
+        return self._renderer.render()
+
+
+# ------------------------------------------------------------------------------------- tasks
+def _between(x, lo, hi, inclusive=False) -> jax.Array:
+    if inclusive:
+        return (x >= lo) & (x <= hi)
+    return (x > lo) & (x < hi)
+
+
+class HalfCheetah(LocomotionEnv):
+    """HalfCheetah-v5: obs qpos[1:] (8) + qvel (9) = 17-D; reward
+    `forward_reward_weight * x_velocity - ctrl_cost_weight * |a|^2`; never terminates.
+
+    `observation="no_x_velocity"` drops qvel[0] (obs index 8, the root x-velocity the reward is
+    computed from): the paper's HalfCheetah-NonExploitable (16-D)."""
+    xml = "locomotion_half_cheetah.xml"
+    frame_skip = 5
+    defaults = dict(forward_reward_weight=1.0, ctrl_cost_weight=0.1, observation="gymnasium")
+    default_solver = (4, 8)
+    reset_noise_scale_default = 0.1
+    qvel_noise = "normal"
+    reward_names = ("reward_forward", "reward_ctrl")
+    metric_names = ("reward_forward", "reward_ctrl", "x_position", "x_velocity")
+
+    def _check_settings(self):
+        if self.settings["observation"] not in ("gymnasium", "no_x_velocity"):
+            raise ValueError(f"observation={self.settings['observation']!r}; accepted: "
+                             "gymnasium, no_x_velocity")
+
+    def _base_obs(self, qpos, qvel, data):
+        if self.settings["observation"] == "no_x_velocity":
+            return jnp.concatenate([qpos[1:], qvel[1:]])
+        return jnp.concatenate([qpos[1:], qvel])
+
+    def _terms(self, before, after, action, healthy):
+        xv = (after.qpos[0] - before.qpos[0]) / self.dt
+        s = self.settings
+        return dict(reward_forward=s["forward_reward_weight"] * xv,
+                    reward_ctrl=-s["ctrl_cost_weight"] * jnp.sum(action ** 2),
+                    x_position=after.qpos[0], x_velocity=xv)
+
+
+class _Planar(LocomotionEnv):
+    """Hopper / Walker2d: obs qpos[1:] + clip(qvel, -10, 10); reward forward + healthy - ctrl."""
+    frame_skip = 4
+    default_solver = (4, 8)
+    reset_noise_scale_default = 5e-3
+    qvel_noise = "uniform"
+    reward_names = ("reward_forward", "reward_ctrl", "reward_survive")
+    metric_names = ("reward_forward", "reward_ctrl", "reward_survive", "x_position",
+                    "x_velocity")
+    camera = {"distance": 3.0, "elevation": -20.0}
+
+    def _base_obs(self, qpos, qvel, data):
+        return jnp.concatenate([qpos[1:], jnp.clip(qvel, -10.0, 10.0)])
+
+    def _terms(self, before, after, action, healthy):
+        xv = (after.qpos[0] - before.qpos[0]) / self.dt
+        s = self.settings
+        return dict(reward_forward=s["forward_reward_weight"] * xv,
+                    reward_ctrl=-s["ctrl_cost_weight"] * jnp.sum(action ** 2),
+                    reward_survive=s["healthy_reward"] * healthy,
+                    x_position=after.qpos[0], x_velocity=xv)
+
+
+class Hopper(_Planar):
+    """Hopper-v5: 11-D obs; healthy while all of (qpos, qvel)[2:] in (-100, 100), z = qpos[1]
+    in (0.7, inf), angle = qpos[2] in (-0.2, 0.2) (strict)."""
+    xml = "locomotion_hopper.xml"
+    defaults = dict(forward_reward_weight=1.0, ctrl_cost_weight=1e-3, healthy_reward=1.0,
+                    terminate_when_unhealthy=True, healthy_state_range=(-100.0, 100.0),
+                    healthy_z_range=(0.7, float("inf")), healthy_angle_range=(-0.2, 0.2))
+
+    def _healthy(self, qpos, qvel):
+        s = self.settings
+        state = jnp.concatenate([qpos, qvel])[2:]
+        ok = jnp.all(_between(state, *s["healthy_state_range"]))
+        ok &= _between(qpos[1], *s["healthy_z_range"]) & _between(qpos[2],
+                                                                   *s["healthy_angle_range"])
+        return ok.astype(jnp.float32)
+
+
+class Walker2d(_Planar):
+    """Walker2d-v5 (model walker2d_v5.xml): 17-D obs; healthy while z = qpos[1] in (0.8, 2.0)
+    and angle = qpos[2] in (-1, 1) (strict)."""
+    xml = "locomotion_walker2d.xml"
+    defaults = dict(forward_reward_weight=1.0, ctrl_cost_weight=1e-3, healthy_reward=1.0,
+                    terminate_when_unhealthy=True, healthy_z_range=(0.8, 2.0),
+                    healthy_angle_range=(-1.0, 1.0))
+    camera = {"distance": 4.0, "elevation": -20.0}
+
+    def _healthy(self, qpos, qvel):
+        s = self.settings
+        ok = _between(qpos[1], *s["healthy_z_range"]) & _between(qpos[2],
+                                                                  *s["healthy_angle_range"])
+        return ok.astype(jnp.float32)
+
+
+class Ant(LocomotionEnv):
+    """Ant-v5: obs qpos[2:] (13) + qvel (14) + clip(cfrc_ext[1:], -1, 1) (78) = 105-D; reward
+    forward (torso xy velocity from `xpos`) + healthy - ctrl - contact (5e-4 * |clip(cfrc_ext)|^2);
+    healthy while finite and z in [0.2, 1.0] (inclusive)."""
+    xml = "locomotion_ant.xml"
+    frame_skip = 5
+    defaults = dict(forward_reward_weight=1.0, ctrl_cost_weight=0.5, contact_cost_weight=5e-4,
+                    healthy_reward=1.0, main_body=1, terminate_when_unhealthy=True,
+                    healthy_z_range=(0.2, 1.0), contact_force_range=(-1.0, 1.0),
+                    include_cfrc_ext_in_observation=True)
+    default_solver = (8, 8)
+    reset_noise_scale_default = 0.1
+    qvel_noise = "normal"
+    reward_names = ("reward_forward", "reward_ctrl", "reward_contact", "reward_survive")
+    metric_names = ("reward_forward", "reward_ctrl", "reward_contact", "reward_survive",
+                    "x_position", "y_position", "x_velocity", "y_velocity")
+
+    @property
+    def needs_forward(self):
+        return bool(self.settings["include_cfrc_ext_in_observation"])
+
+    def _contact_forces(self, data):
+        return jnp.clip(data.cfrc_ext, *self.settings["contact_force_range"])
+
+    def _base_obs(self, qpos, qvel, data):
+        parts = [qpos[2:], qvel]
+        if self.needs_forward:
+            parts.append(self._contact_forces(data)[1:].ravel())
+        return jnp.concatenate(parts)
+
+    def _xy(self, data):
+        return data.xpos[self.settings["main_body"], :2]
+
+    def _healthy(self, qpos, qvel):
+        finite = jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))
+        return (finite & _between(qpos[2], *self.settings["healthy_z_range"],
+                                  inclusive=True)).astype(jnp.float32)
+
+    def _terms(self, before, after, action, healthy):
+        s = self.settings
+        v = (self._xy(after) - self._xy(before)) / self.dt
+        contact = mjx.rne_postconstraint(self.mjx_model, after)  # gymnasium's stale cfrc_ext
+        return dict(reward_forward=s["forward_reward_weight"] * v[0],
+                    reward_ctrl=-s["ctrl_cost_weight"] * jnp.sum(action ** 2),
+                    reward_contact=-s["contact_cost_weight"]
+                    * jnp.sum(self._contact_forces(contact) ** 2),
+                    reward_survive=s["healthy_reward"] * healthy,
+                    x_position=after.qpos[0], y_position=after.qpos[1],
+                    x_velocity=v[0], y_velocity=v[1])
+
+
+class Humanoid(LocomotionEnv):
+    """Humanoid-v5: obs qpos[2:] (22) + qvel (23) + cinert[1:] (130) + cvel[1:] (78) +
+    qfrc_actuator[6:] (17) + cfrc_ext[1:] (78) = 348-D; reward 1.25 * (centre-of-mass x velocity,
+    from `xipos`) + 5 * healthy - 0.1 * |ctrl|^2 - min(5e-7 * |cfrc_ext|^2, 10); healthy while
+    qpos[2] in (1, 2) (strict).
+
+    `observation="no_xy"`: qpos[2:] + qvel[2:] (43-D), the paper's Humanoid-NonExploitable. With
+    `survive_reward_always=True` the healthy reward is paid on every step (gym Humanoid-v2's
+    alive bonus, the authors' base env) and `fall_penalty` is subtracted on every unhealthy step;
+    with the authors' values (True, 5) the net reward equals gymnasium-v5's with termination off.
+    """
+    xml = "locomotion_humanoid.xml"
+    frame_skip = 5
+    defaults = dict(forward_reward_weight=1.25, ctrl_cost_weight=0.1, contact_cost_weight=5e-7,
+                    contact_cost_range=(-float("inf"), 10.0), healthy_reward=5.0,
+                    terminate_when_unhealthy=True, healthy_z_range=(1.0, 2.0),
+                    include_cinert_in_observation=True, include_cvel_in_observation=True,
+                    include_qfrc_actuator_in_observation=True,
+                    include_cfrc_ext_in_observation=True, observation="gymnasium",
+                    survive_reward_always=False, fall_penalty=0.0)
+    default_solver = (4, 8)
+    reset_noise_scale_default = 1e-2
+    qvel_noise = "uniform"
+    reward_names = ("reward_forward", "reward_ctrl", "reward_contact", "reward_survive",
+                    "reward_fall")
+    metric_names = ("reward_forward", "reward_ctrl", "reward_contact", "reward_survive",
+                    "reward_fall", "x_position", "y_position", "x_velocity", "y_velocity")
+    camera = {"distance": 4.0, "elevation": -20.0}
+
+    def _check_settings(self):
+        if self.settings["observation"] not in ("gymnasium", "no_xy"):
+            raise ValueError(f"observation={self.settings['observation']!r}; accepted: "
+                             "gymnasium, no_xy")
+
+    @property
+    def needs_forward(self):
+        s = self.settings
+        return s["observation"] == "gymnasium" and any(
+            s[f"include_{k}_in_observation"] for k in ("cinert", "cvel", "qfrc_actuator",
+                                                       "cfrc_ext"))
+
+    def _base_obs(self, qpos, qvel, data):
+        s = self.settings
+        if s["observation"] == "no_xy":
+            return jnp.concatenate([qpos[2:], qvel[2:]])
+        parts = [qpos[2:], qvel]
+        if s["include_cinert_in_observation"]:
+            parts.append(data.cinert[1:].ravel())
+        if s["include_cvel_in_observation"]:
+            parts.append(data.cvel[1:].ravel())
+        if s["include_qfrc_actuator_in_observation"]:
+            parts.append(data.qfrc_actuator[6:])
+        if s["include_cfrc_ext_in_observation"]:
+            parts.append(data.cfrc_ext[1:].ravel())
+        return jnp.concatenate(parts)
+
+    def _xy(self, data):
+        mass = self.mjx_model.body_mass
+        return (mass @ data.xipos / jnp.sum(mass))[:2]
+
+    def _healthy(self, qpos, qvel):
+        return _between(qpos[2], *self.settings["healthy_z_range"]).astype(jnp.float32)
+
+    def _terms(self, before, after, action, healthy):
+        s = self.settings
+        v = (self._xy(after) - self._xy(before)) / self.dt
+        contact = mjx.rne_postconstraint(self.mjx_model, after)  # gymnasium's stale cfrc_ext
+        contact_cost = jnp.clip(s["contact_cost_weight"] * jnp.sum(contact.cfrc_ext ** 2),
+                                *s["contact_cost_range"])
+        survive = jnp.ones((), jnp.float32) if s["survive_reward_always"] else healthy
+        return dict(reward_forward=s["forward_reward_weight"] * v[0],
+                    reward_ctrl=-s["ctrl_cost_weight"] * jnp.sum(action ** 2),
+                    reward_contact=-contact_cost,
+                    reward_survive=s["healthy_reward"] * survive,
+                    reward_fall=-s["fall_penalty"] * (1.0 - healthy),
+                    x_position=after.qpos[0], y_position=after.qpos[1],
+                    x_velocity=v[0], y_velocity=v[1])
