@@ -44,8 +44,7 @@ def run(text: str, seeds: int, steps: int, chunk: int) -> dict:
             node = c[group]
         node[leaf] = type(node[leaf])(value)
     trainer = train.make_train(c)
-    state = jax.jit(jax.vmap(trainer.init))(jax.random.split(jax.random.key(c.seed), seeds),
-                                            train.stacked_hparams(c))
+    state = train.init_seeds(trainer)
     step = trainer.sweep_chunk(chunk)
     evaluate = jax.jit(jax.vmap(trainer.evaluate))
     curve, start = [], time.time()

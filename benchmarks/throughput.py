@@ -8,7 +8,7 @@ and per seed), and the device's peak memory. Prints a table and writes JSON.
         --seeds 1 4 16 64 --envs 1 16 --chunk 200 --out throughput.json
 
 `--set key=value` overrides config fields exactly as the runner's `--config.key=value` does
-(parsed by `vdx.run.parse_args`; e.g. `--set updates_per_train_step=16`); by default
+(parsed by `vdx.cli.parse_args`; e.g. `--set updates_per_train_step=16`); by default
 `updates_per_train_step` follows `num_envs * env_steps_per_train_step` (one env step per update,
 the authors' ratio) unless set.
 """
@@ -22,8 +22,7 @@ import time
 import jax
 import numpy as np
 
-from vdx import run as vdx_run
-from vdx import train
+from vdx import cli, train
 
 
 def peak_memory_bytes() -> int | None:
@@ -35,8 +34,7 @@ def measure(c, seeds: int, envs: int, chunk: int, repeats: int) -> dict:
     c = c.copy_and_resolve_references()
     c.num_seeds, c.num_envs = seeds, envs
     trainer = train.make_train(c)
-    keys = jax.random.split(jax.random.key(0), seeds)
-    state = jax.jit(jax.vmap(trainer.init))(keys, train.stacked_hparams(c))
+    state = train.init_seeds(trainer)
     run = trainer.sweep_chunk(chunk)
     start = time.perf_counter()
     compiled = run.lower(state).compile()
@@ -71,8 +69,8 @@ def main():
     parser.add_argument("--set", action="append", default=[])
     parser.add_argument("--out", default="throughput.json")
     args = parser.parse_args()
-    base, _, _ = vdx_run.parse_args(["--config", args.config]
-                                    + [f"--config.{item}" for item in args.set])
+    base, _, _ = cli.parse_args(["--config", args.config]
+                                + [f"--config.{item}" for item in args.set])
     fixed_updates = any(item.startswith("updates_per_train_step=") for item in args.set)
     device = jax.devices()[0].device_kind
     print(f"device: {device}  config: {args.config}  matmul precision: "

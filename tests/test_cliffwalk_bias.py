@@ -21,8 +21,7 @@ from vdx import presets, train
 def exact_success_per_seed(learner: str, slip: float) -> np.ndarray:
     c = presets.cliffwalk(learner, slip=slip)
     trainer = train.make_train(c)
-    keys = jax.random.split(jax.random.key(c.seed), c.num_seeds)
-    state = jax.jit(jax.vmap(trainer.init))(keys, train.stacked_hparams(c))
+    state = train.init_seeds(trainer)
     chunk = trainer.sweep_chunk(c.eval_every)
     for _ in range(c.num_train_steps // c.eval_every):
         state, _ = chunk(state)

@@ -11,7 +11,7 @@ from conftest import REPO, run_cli
 
 from vdx import config as config_lib
 from vdx import logging as log_lib
-from vdx import run
+from vdx import checks, cli
 
 CONFIGS = sorted(os.path.relpath(p, REPO)
                  for p in glob.glob(os.path.join(REPO, "experiments", "*.py"))
@@ -19,7 +19,7 @@ CONFIGS = sorted(os.path.relpath(p, REPO)
 
 
 def _env_name(path: str) -> str:
-    return run.parse_args(["--config", os.path.join(REPO, path)])[0].env_name
+    return cli.parse_args(["--config", os.path.join(REPO, path)])[0].env_name
 
 
 # MJX smoke runs take ~1-2 min each on a 2-core CPU (compilation): marked slow, still run by
@@ -32,12 +32,12 @@ SMOKE = [pytest.param(p, marks=pytest.mark.slow) if _env_name(p).startswith("Fet
 @pytest.mark.parametrize("variant", ["", "smoke"])
 def test_config_loads_and_validates(path, variant):
     spec = os.path.join(REPO, path) + (f":{variant}" if variant else "")
-    config, workdir, _ = run.parse_args(["--config", spec])
+    config, workdir, _ = cli.parse_args(["--config", spec])
     config_lib.validate(config)
     assert config.name, f"{path} sets no config.name"
     assert workdir.startswith(os.path.join("runs", config.name) + os.sep)
     assert config.is_locked
-    run._make_env(config)  # the env exists and accepts env_kwargs
+    checks.make_env(config)  # the env exists and accepts env_kwargs
 
 
 def _first_of_its_env(path: str) -> bool:

@@ -12,8 +12,7 @@ def train_and_evaluate(config, num_train_steps, chunk=1_000):
     """Trains config.num_seeds vmapped seeds; returns the per-seed evaluation after each chunk."""
     trainer = train.make_train(config)
     seeds = config.num_seeds
-    keys = jax.random.split(jax.random.key(config.seed), seeds)
-    state = jax.jit(jax.vmap(trainer.init))(keys, train.stacked_hparams(config))
+    state = train.init_seeds(trainer)
     run = trainer.sweep_chunk(chunk)
     evaluate = jax.jit(jax.vmap(trainer.evaluate))
     history = []

@@ -1,7 +1,7 @@
 """The runner (`python -m vdx.run`), its logs, plot and render, on a tiny CliffWalk config (CPU).
 
 One uninterrupted 2-seed run through the real CLI (a subprocess) is shared by the module; the
-resume and divergence runs call `vdx.run.main` in-process (same compiled programs, loaded from
+resume and divergence runs call `vdx.cli.main` in-process (same compiled programs, loaded from
 the persistent compilation cache of conftest.py). Validation errors never compile anything.
 """
 
@@ -19,7 +19,7 @@ from conftest import run_cli, shared_once
 
 from vdx import checkpoint as ckpt_lib
 from vdx import logging as log_lib
-from vdx import run
+from vdx import checks, cli, loop
 
 TINY = textwrap.dedent("""
     from vdx import config as C
@@ -135,7 +135,7 @@ def test_resume_matches_uninterrupted(full_run, tiny, tmp_path, monkeypatch):
 
     monkeypatch.setattr(train.Trainer, "sweep_chunk", interrupting)
     # checkpoint_every may change on resume; 50 leaves step 75's line without a checkpoint
-    assert run.main(argv + ["--config.checkpoint_every=50"], progress=False) == run.EXIT_INTERRUPTED
+    assert cli.main(argv + ["--config.checkpoint_every=50"], progress=False) == loop.EXIT_INTERRUPTED
     monkeypatch.undo()
     assert [r["step"] for r in log_lib.read_metrics(workdir)] == [0, 25, 50, 75]
     ckpt_dir = os.path.join(workdir, "checkpoints")
@@ -147,7 +147,7 @@ def test_resume_matches_uninterrupted(full_run, tiny, tmp_path, monkeypatch):
     with open(os.path.join(workdir, "metrics.jsonl"), "a") as f:
         f.write('{"step": 100, "env_st')  # a torn line
 
-    assert run.main(argv, progress=False) == run.EXIT_OK
+    assert cli.main(argv, progress=False) == loop.EXIT_OK
     resumed = log_lib.read_metrics(workdir)
     full = log_lib.read_metrics(full_dir)
     assert [r["step"] for r in resumed] == STEPS
@@ -159,10 +159,10 @@ def test_resume_matches_uninterrupted(full_run, tiny, tmp_path, monkeypatch):
 def test_diverging_seed_is_frozen_other_finishes(full_run, tiny, tmp_path, capsys):
     _, full_dir = full_run
     workdir = str(tmp_path / "diverging")
-    code = run.main(["--config", tiny, "--workdir", workdir,
+    code = cli.main(["--config", tiny, "--workdir", workdir,
                      "--config.sweep.critic_lr=[8e-4,1e30]"], progress=False)
     out, err = capsys.readouterr()
-    assert code == run.EXIT_DIVERGED, out + err
+    assert code == loop.EXIT_DIVERGED, out + err
     reports = [line for line in err.splitlines() if "diverged at step" in line]
     assert len(reports) == 1 and reports[0].startswith("seed 1 diverged at step")
     assert "critic_loss" in reports[0] or "actor_loss" in reports[0] or "parameters" in reports[0]
@@ -206,7 +206,7 @@ def test_render_refuses_env_without_renderer(tiny, tmp_path, capsys):
     from vdx import render
     workdir = tmp_path / "pm"
     workdir.mkdir()
-    cfg = run.parse_args(["--config", tiny, "--config.env_name=PointMass"])[0]
+    cfg = cli.parse_args(["--config", tiny, "--config.env_name=PointMass"])[0]
     log_lib.write_config(str(workdir), cfg)
     assert render.main([str(workdir)]) == 2
     assert "env 'PointMass' cannot render" in capsys.readouterr().err
@@ -214,9 +214,9 @@ def test_render_refuses_env_without_renderer(tiny, tmp_path, capsys):
 
 # ------------------------------------------------------------------------------ validation
 def _error(argv, capsys) -> str:
-    code = run.main(argv, progress=False)
+    code = cli.main(argv, progress=False)
     out, err = capsys.readouterr()
-    assert code == run.EXIT_USAGE, out + err
+    assert code == loop.EXIT_USAGE, out + err
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
     assert lines[0].startswith("vdx.run: error: ")
@@ -240,7 +240,7 @@ def _error(argv, capsys) -> str:
     ("--config.env_kwargs.slp=0.1", "config.env_kwargs.slp=0.1 is invalid for env 'CliffWalk': "
                                     "accepted settings: width, height, slip"),
     ("--config.sweep.critc_lr=[1,2]", "config.sweep.critc_lr=[1.0, 2.0] is invalid: accepted "
-                                      "names: actor_lr, critic_lr"),
+                                      "names for learner td3: actor_lr, critic_lr"),
     ("--config.sweep.critic_lr=[1e-3]", "config.sweep.critic_lr=[0.001] is invalid: accepted: a "
                                         "list of num_seeds=2 numbers"),
     ("--config.matmul_precision=fast", "config.matmul_precision='fast' is invalid: accepted: "),
@@ -264,7 +264,7 @@ def test_missing_config_file_and_variant(tiny, capsys):
 
 
 def test_memory_estimate_refuses(tiny, tmp_path, capsys):
-    free, _ = run.available_memory(__import__("jax").devices()[0])
+    free, _ = checks.available_memory(__import__("jax").devices()[0])
     replay = 1_000_000_000
     seeds = int(free // (replay * 40)) + 1  # > 40 bytes per CliffWalk transition
     workdir = tmp_path / "never"
@@ -288,7 +288,7 @@ def test_resume_without_config_uses_stored_one(full_run, capsys):
     """`--workdir DIR` alone resumes with DIR/config.json (here: already complete)."""
     _, workdir = full_run
     before = log_lib.read_metrics(workdir)
-    assert run.main(["--workdir", workdir], progress=False) == run.EXIT_OK
+    assert cli.main(["--workdir", workdir], progress=False) == loop.EXIT_OK
     assert "finished: 100 train steps" in capsys.readouterr().out
     assert log_lib.read_metrics(workdir) == before
     assert ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints")).latest_step() == 100

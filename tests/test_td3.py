@@ -5,8 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vdx import networks
+from vdx import networks, optim
 from vdx.agents import td3
+
+
+def td_target(ac, params, reward, next_state, terminated, key):
+    """y = r + gamma (1 - terminated) min_i Q'_i(s', a'), the td3 learner's critic target."""
+    bootstrap, _ = td3.bootstrap_value(ac, params, next_state, terminated, key)
+    return reward + bootstrap
 
 
 def linear_actor_critic(gamma=0.9, policy_delay=2, target_noise=0.0, lr=1e-2, optimizer="adam"):
@@ -14,8 +20,8 @@ def linear_actor_critic(gamma=0.9, policy_delay=2, target_noise=0.0, lr=1e-2, op
     return td3.ActorCritic(
         actor=networks.Actor(action_size=1, hidden_sizes=()),
         critic=networks.TwinCritic(hidden_sizes=(), output="linear"),
-        actor_optimizer=td3.make_optimizer(optimizer, lr),
-        critic_optimizer=td3.make_optimizer(optimizer, lr),
+        actor_optimizer=optim.make_optimizer(optimizer, lr),
+        critic_optimizer=optim.make_optimizer(optimizer, lr),
         gamma=gamma, tau=0.5, policy_delay=policy_delay, target_noise=target_noise)
 
 
@@ -42,7 +48,7 @@ TERM = np.array([0.0, 1.0], np.float32)
 def test_critic_target_and_loss_match_hand_computation():
     ac = linear_actor_critic(gamma=0.9)
     params = hand_params(ac)
-    y = td3.td_target(ac, params, R, S2, TERM, jax.random.key(1))
+    y = td_target(ac, params, R, S2, TERM, jax.random.key(1))
     a2 = np.tanh(S2[:, 0])
     q1_next, q2_next = S2[:, 0] + 2 * a2, 0.5 * S2[:, 0] + a2 + 1
     expected_y = R + 0.9 * (1 - TERM) * np.minimum(q1_next, q2_next)
@@ -74,7 +80,7 @@ def test_target_policy_noise_is_clipped_and_action_bounded():
 def test_actor_and_targets_update_exactly_every_policy_delay_steps(policy_delay):
     ac = linear_actor_critic(policy_delay=policy_delay)
     params = hand_params(ac)
-    y = td3.td_target(ac, params, R, S2, TERM, jax.random.key(1))
+    y = td_target(ac, params, R, S2, TERM, jax.random.key(1))
     update = jax.jit(lambda p, i: td3.update(ac, p, S, A, y, i, jnp.bool_(True)))
     pattern = []
     for i in range(6):
@@ -93,7 +99,7 @@ def test_actor_and_targets_update_exactly_every_policy_delay_steps(policy_delay)
 def test_actor_burnin_keeps_actor_fixed_but_critic_target_moves():
     ac = linear_actor_critic(policy_delay=1)
     params = hand_params(ac)
-    y = td3.td_target(ac, params, R, S2, TERM, jax.random.key(1))
+    y = td_target(ac, params, R, S2, TERM, jax.random.key(1))
     new, metrics = td3.update(ac, params, S, A, y, jnp.int32(0), jnp.bool_(False))
     assert float(metrics["actor_updated"]) == 0.0
     np.testing.assert_array_equal(new.actor["MLP_0"]["Dense_0"]["kernel"],
@@ -106,10 +112,10 @@ def test_actor_burnin_keeps_actor_fixed_but_critic_target_moves():
 def test_learning_rate_is_a_leaf_of_the_optimiser_state(optimizer):
     ac = linear_actor_critic(optimizer=optimizer)
     params = hand_params(ac)
-    y = td3.td_target(ac, params, R, S2, TERM, jax.random.key(1))
+    y = td_target(ac, params, R, S2, TERM, jax.random.key(1))
     steps = []
     for lr in (1e-3, 1e-2):
-        p = params.replace(critic_opt=td3.set_learning_rate(params.critic_opt, lr))
+        p = params.replace(critic_opt=optim.set_learning_rate(params.critic_opt, lr))
         new, _ = td3.update(ac, p, S, A, y, jnp.int32(1), jnp.bool_(False))
         delta = jax.tree.map(lambda a, b: jnp.abs(a - b).max(), new.critic, params.critic)
         steps.append(max(jax.tree.leaves(delta)))
@@ -118,7 +124,7 @@ def test_learning_rate_is_a_leaf_of_the_optimiser_state(optimizer):
 
 def test_unknown_optimizer_and_activation_and_output_are_rejected():
     with pytest.raises(ValueError, match="optimizer='sgd'.*adam, rmsprop"):
-        td3.make_optimizer("sgd", 1e-3)
+        optim.make_optimizer("sgd", 1e-3)
     with pytest.raises(ValueError, match="activation='sigmoid'"):
         networks.activation("sigmoid")
     critic = networks.Critic(hidden_sizes=(), output="softplus")

@@ -55,6 +55,7 @@ import argparse
 import dataclasses
 import datetime
 import json
+import logging
 import os
 import sys
 import time
@@ -69,6 +70,7 @@ FORMAT_VERSION = 1
 ARRAY_FIELDS = ("obs", "actions", "rewards", "lengths", "qpos", "qvel", "returns")
 META_FIELDS = ("env_name", "env_kwargs", "source", "created")
 VARIANTS = ("states", "states+previous_action")
+OBSERVE_TOLERANCE = 1e-3  # stored vs re-derived observations, relative to each feature's scale
 
 # The authors' selections (../shared/docs/vdi-spec.md section 3): trajectory 0, every 20th state
 # from index 10 (50 states of a 1000-step episode); Humanoid: pairs (s_{t+1}, a_t), t = 10..990.
@@ -474,7 +476,8 @@ def check_against_env(demos: Demonstrations, env, *, same_variant: bool = False,
     """DemoError unless `env` can use `demos`: the action size and the physical state sizes
     (nq, nv) must match. With `same_variant` (the env the file names), the observation size must
     match too, and where the env has `observe`, the stored observations must equal
-    `env.observe(qpos[t], qvel[t], actions[t-1])` (zeros before the first step)."""
+    `env.observe(qpos[t], qvel[t], actions[t-1])` (zeros before the first step) to within
+    `OBSERVE_TOLERANCE` of each feature's largest magnitude (at least 1)."""
     label = env_label or f"env {type(env).__name__}"
     if int(env.action_size) != demos.action_size:
         raise DemoError(f"{demos.name}: field 'actions' has size {demos.action_size} but {label} "
@@ -496,7 +499,11 @@ def check_against_env(demos: Demonstrations, env, *, same_variant: bool = False,
         b, t = np.nonzero(np.arange(demos.max_length)[None, :] < demos.lengths[:, None])
         derived = derive_observations(demos, env, b, t)
         stored = demos.obs[b, t]
-        close = np.isclose(derived, stored, rtol=1e-5, atol=1e-5).all(axis=1)
+        # relative to each feature's scale: derived quantities behind a constraint solve (the
+        # standard Humanoid's contact forces) differ in float32 by ~1e-4 of their range between
+        # the env's step and a recomputation; another variant or env differs by O(1)
+        scale = np.maximum(1.0, np.abs(stored).max(axis=0))
+        close = (np.abs(derived - stored) <= OBSERVE_TOLERANCE * scale).all(axis=1)
         if not close.all():
             i = int(np.flatnonzero(~close)[0])
             raise DemoError(f"{demos.name}: field 'obs' at [{int(b[i])}, {int(t[i])}] differs "
@@ -731,15 +738,21 @@ def load_policy(run_dir: str, seed_index: int = 0):
     if not os.path.isdir(os.path.join(run_dir, "checkpoints")):
         raise DemoError(f"--expert {run_dir}: no checkpoint yet; accepted: a run with at least "
                         f"one checkpoint")
-    checkpointer = ckpt_lib.Checkpointer(os.path.join(run_dir, "checkpoints"),
-                                         keep=config.keep_checkpoints, read_only=True)
+    absl_logger = logging.getLogger("absl")  # orbax's notes about read-only options
+    absl_level = absl_logger.level
+    absl_logger.setLevel(logging.ERROR)
     try:
-        restored = checkpointer.restore_latest(abstract, config, replay=False,
-                                               log=lambda m: print(m, file=sys.stderr))
+        checkpointer = ckpt_lib.Checkpointer(os.path.join(run_dir, "checkpoints"),
+                                             keep=config.keep_checkpoints, read_only=True)
+        try:
+            restored = checkpointer.restore_latest(abstract, config, replay=False,
+                                                   log=lambda m: print(m, file=sys.stderr))
+        finally:
+            checkpointer.close()
     except ckpt_lib.CheckpointMismatch as e:
         raise DemoError(f"--expert {run_dir}: {_first_line(e)}") from None
     finally:
-        checkpointer.close()
+        absl_logger.setLevel(absl_level)
     if restored is None:
         raise DemoError(f"--expert {run_dir}: no readable checkpoint; accepted: a run with at "
                         f"least one checkpoint")

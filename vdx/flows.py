@@ -63,7 +63,6 @@ their own reduction) are lost; the coupling is therefore written here.
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Sequence
 

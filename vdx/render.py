@@ -27,18 +27,17 @@ class RenderError(RuntimeError):
     pass
 
 
-def rollout(config, step: int, actor, env, seed_index: int = 0, num_seeds: int | None = None):
-    """Frames (list of HxWx3 uint8) and (return, success_any, success_final) of one episode."""
-    from vdx import run, train
-    trainer = train.make_train(config, env)
-    keys = run.eval_keys(config, step, num_seeds or config.num_seeds)
+def rollout(config, step: int, policy, env, seed_index: int = 0, num_seeds: int | None = None):
+    """Frames (list of HxWx3 uint8) and (return, success_any, success_final) of one episode of
+    `policy(obs, goal) -> action` (e.g. `vdx.train.seed_policy`)."""
+    from vdx import loop
+    keys = loop.eval_keys(config, step, num_seeds or config.num_seeds)
     reset_key = jax.random.split(keys[seed_index], config.eval_episodes)[0]
     state = jax.jit(env.reset)(reset_key)
 
     @jax.jit
     def act_and_step(s):
-        action = trainer.ac.policy(actor, train.goal_state(s.obs, s.desired_goal))
-        return env.step(s, action)
+        return env.step(s, policy(s.obs, s.desired_goal))
 
     frames = [np.asarray(env.render(state))]
     ret, reached, final = 0.0, 0.0, 0.0
@@ -88,8 +87,8 @@ def can_write_mp4() -> bool:
 def render_run(run_dir: str, out: str | None = None, seed_index: int = 0, fps: int = 25,
                log=print) -> str:
     from vdx import checkpoint as ckpt_lib
+    from vdx import checks, train
     from vdx import logging as log_lib
-    from vdx import run, train
 
     if not os.path.isfile(os.path.join(run_dir, log_lib.CONFIG_FILE)):
         raise RenderError(f"{run_dir} is not a run directory (no {log_lib.CONFIG_FILE})")
@@ -98,8 +97,8 @@ def render_run(run_dir: str, out: str | None = None, seed_index: int = 0, fps: i
         raise RenderError(f"--seed-index={seed_index} is invalid: accepted: 0 .. "
                           f"{config.num_seeds - 1} (the run has {config.num_seeds} seeds)")
     try:
-        env = run._make_env(config)
-    except run.RunError as e:
+        env = checks.make_env(config)
+    except checks.RunError as e:
         raise RenderError(str(e)) from None
     try:  # fail before restoring anything if the env has no renderer
         env.render(jax.jit(env.reset)(jax.random.key(0)))
@@ -110,10 +109,9 @@ def render_run(run_dir: str, out: str | None = None, seed_index: int = 0, fps: i
         raise RenderError(f"env {config.env_name!r} failed to render: "
                           f"{str(e).splitlines()[0] if str(e) else type(e).__name__} "
                           f"(MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r})") from None
-    run._set_matmul_precision(config.matmul_precision)
+    checks.set_matmul_precision(config.matmul_precision)
     trainer = train.make_train(config, env)
-    keys = jax.random.split(jax.random.key(config.seed), config.num_seeds)
-    abstract = jax.eval_shape(jax.vmap(trainer.init), keys, train.stacked_hparams(config))
+    abstract = jax.eval_shape(lambda: train.init_seeds(trainer))
     if not os.path.isdir(os.path.join(run_dir, "checkpoints")):
         raise RenderError(f"{run_dir} has no checkpoint yet")
     checkpointer = ckpt_lib.Checkpointer(os.path.join(run_dir, "checkpoints"),
@@ -126,8 +124,8 @@ def render_run(run_dir: str, out: str | None = None, seed_index: int = 0, fps: i
         raise RenderError(f"{run_dir} has no checkpoint yet")
     state, meta = restored
     step = meta["step"]
-    actor = jax.tree.map(lambda x: x[seed_index], state.ac.actor)
-    frames, (ret, reached, final) = rollout(config, step, actor, env, seed_index)
+    policy = train.seed_policy(trainer, state, seed_index)
+    frames, (ret, reached, final) = rollout(config, step, policy, env, seed_index)
 
     strip = config.env_name in STRIP_ENVS or (out is not None and not out.endswith(".mp4"))
     if not strip and not can_write_mp4():

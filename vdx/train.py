@@ -93,9 +93,17 @@ def seed_keys(config: ml_collections.ConfigDict) -> jax.Array:
 def init_seeds(trainer: "Trainer") -> TrainState:
     """The seed-stacked initial TrainState of `trainer.config` (leading axis num_seeds): the one
     function the runner, the benchmarks and the tests build a sweep's state with.
-    `jax.eval_shape(init_seeds, trainer)` gives its shapes without computing it."""
+    `jax.eval_shape(lambda: init_seeds(trainer))` gives its shapes without computing it."""
     c = trainer.config
     return jax.jit(jax.vmap(trainer.init))(seed_keys(c), stacked_hparams(c))
+
+
+def seed_policy(trainer: "Trainer", state: TrainState, seed_index: int = 0):
+    """`policy(obs, goal) -> action`: the deterministic policy of seed `seed_index` of a
+    seed-stacked state (only `state.learner` is read, so a state restored without its replay
+    buffer serves)."""
+    learner_state = jax.tree.map(lambda x: x[seed_index], state.learner)
+    return lambda obs, goal: trainer.learner.act(learner_state, obs, goal, False)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,108 @@
+"""Checks that run before anything compiles: the env and its settings, the matmul precision, the
+device memory a seed-stacked TrainState needs. Each failure is a `RunError`: one line naming the
+field, its value and what is accepted (the command line prints it and exits with status 2)."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from vdx import config as config_lib
+
+MEMORY_HEADROOM = 1.10  # state bytes x this (+64 MiB) must fit: chunk temporaries, evaluation
+
+
+class RunError(Exception):
+    """A one-line error for the user (exit status 2, no traceback)."""
+
+
+def make_env(config):
+    """The env of `config` (name and env_kwargs); RunError naming the setting otherwise."""
+    import inspect
+
+    import envs
+    kwargs = dict(config.env_kwargs)
+    try:
+        return envs.make(config.env_name, **kwargs)
+    except TypeError:
+        try:
+            factory = type(envs.make(config.env_name))
+            accepted = [p for p in inspect.signature(factory.__init__).parameters if p != "self"]
+        except Exception:  # noqa: BLE001
+            accepted = []
+        bad = [k for k in kwargs if k not in accepted] or list(kwargs)
+        hint = config_lib.nearest(bad[0], accepted) if bad else ""
+        raise RunError(f"config.env_kwargs.{bad[0] if bad else ''}={kwargs.get(bad[0]) if bad else ''!r} "
+                       f"is invalid for env {config.env_name!r}: accepted settings: "
+                       f"{', '.join(accepted) or 'none'}{hint}") from None
+    except ValueError as e:
+        message = str(e).splitlines()[0]
+        if message.startswith("env_name="):
+            raise RunError(f"config.{message}{config_lib.nearest(config.env_name, envs.names())}"
+                           ) from None
+        raise RunError(f"config.env_kwargs={kwargs!r} is invalid for env {config.env_name!r}: "
+                       f"{message}") from None
+
+
+def set_matmul_precision(value: str) -> None:
+    """Sets JAX's default matmul precision; RunError for an unknown value."""
+    try:
+        jax.config.update("jax_default_matmul_precision", value)
+    except (ValueError, TypeError):
+        raise RunError(f"config.matmul_precision={value!r} is invalid: accepted: "
+                       f"{', '.join(config_lib.CHOICES['matmul_precision'])}") from None
+
+
+def nbytes(tree) -> int:
+    total = 0
+    for leaf in jax.tree.leaves(tree):
+        if jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
+            leaf = jax.eval_shape(jax.random.key_data, leaf)
+        total += int(np.prod(leaf.shape, dtype=np.int64)) * np.dtype(leaf.dtype).itemsize
+    return total
+
+
+def available_memory(device) -> tuple[int, str]:
+    """(bytes free, description) of `device`: its allocator limit on an accelerator, the
+    available RAM on a CPU."""
+    stats = None
+    try:
+        stats = device.memory_stats()
+    except Exception:  # noqa: BLE001
+        pass
+    if device.platform != "cpu" and stats and "bytes_limit" in stats:
+        free = int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0))
+        return free, f"{device.platform}:{device.id} has {fmt_bytes(free)} free"
+    try:
+        with open("/proc/meminfo") as f:
+            info = dict(line.split(":", 1) for line in f)
+        free = int(info["MemAvailable"].strip().split()[0]) * 1024
+    except (OSError, KeyError, ValueError):
+        import psutil
+        free = int(psutil.virtual_memory().available)
+    return free, f"this machine has {fmt_bytes(free)} of RAM available"
+
+
+def fmt_bytes(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if abs(n) < 1024 or unit == "TiB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.1f} TiB"
+
+
+def check_memory(abstract_state, config, device=None) -> str:
+    """Raises RunError when the seed-stacked TrainState cannot fit; returns a summary line."""
+    device = device or jax.devices()[0]
+    total = nbytes(abstract_state)
+    replay = nbytes(abstract_state.buffer)
+    need = int(total * MEMORY_HEADROOM) + (64 << 20)
+    free, where = available_memory(device)
+    summary = (f"train state {fmt_bytes(total)} for {config.num_seeds} seed(s), of which replay "
+               f"buffers {fmt_bytes(replay)} ({config.replay_size} transitions per seed)")
+    if need > free:
+        raise RunError(
+            f"config.replay_size={config.replay_size} x config.num_seeds={config.num_seeds} needs "
+            f"about {fmt_bytes(need)} of device memory ({summary}), but {where}; accepted: a "
+            f"smaller replay_size or num_seeds")
+    return f"memory: {summary}; {where}"

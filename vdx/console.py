@@ -1,0 +1,77 @@
+"""Console output of a run: info lines (stdout), warnings (stderr), a progress bar, and the text
+of an evaluation line."""
+
+from __future__ import annotations
+
+import sys
+
+
+class Console:
+    """Info lines (stdout) and warnings (stderr) that do not break the progress bar."""
+
+    def __init__(self, progress: bool = True):
+        self.progress = progress
+        self.bar = None
+
+    def info(self, message: str) -> None:
+        self._write(message, sys.stdout)
+
+    def warn(self, message: str) -> None:
+        self._write(message, sys.stderr)
+
+    def _write(self, message, file):
+        if self.bar is not None:
+            from tqdm import tqdm
+            tqdm.write(message, file=file)
+        else:
+            print(message, file=file, flush=True)
+
+    def start_bar(self, total: int, initial: int):
+        if not self.progress:
+            return
+        from tqdm import tqdm
+        self.bar = tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True,
+                        file=sys.stderr, smoothing=0.3, desc="train", mininterval=0.5)
+
+    def advance(self, n: int, postfix: str = "") -> None:
+        if self.bar is not None:
+            if postfix:
+                self.bar.set_postfix_str(postfix, refresh=False)
+            self.bar.update(n)
+
+    def close_bar(self):
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def headline(rec: dict) -> str:
+    parts = []
+    for name in ("eval_success_any", "eval_success_final", "eval_return"):
+        if rec.get(name) is not None:
+            parts.append(f"{name[5:]}={rec[name]:.3g}")
+    return " ".join(parts)
+
+
+def eval_line(rec: dict, eta: float | None = None) -> str:
+    shown = [f"step {rec['step']}", f"env_steps {rec['env_steps']}"]
+    evals = [f"{k} {fmt(v)}" for k, v in rec.items() if k.startswith("eval_") and "/" not in k]
+    train = [f"{k} {fmt(rec[k])}" for k in sorted(rec) if k.endswith("_loss") or k.endswith("_nll")
+             if "/" not in k and rec[k] is not None]
+    line = " | ".join(shown + [" ".join(evals)] + ([" ".join(train)] if train else []))
+    if rec.get("steps_per_second"):
+        line += f" | {rec['steps_per_second']:.1f} steps/s"
+    if eta is not None:
+        line += f" | ETA {fmt_duration(eta)}"
+    return line
+
+
+def fmt_duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    h, rem = divmod(seconds, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}h{m:02d}m" if h else (f"{m}m{s:02d}s" if m else f"{s}s")
+
+
+def fmt(v) -> str:
+    return "null" if v is None else f"{v:.4g}"

@@ -1,0 +1,194 @@
+"""The training loop of a run: validate, build or resume the seed-stacked state, train in chunks of
+`eval_every` train steps, evaluate, log and checkpoint (see vdx/cli.py for the command line)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import time
+
+import jax
+import ml_collections
+import numpy as np
+
+from vdx import checkpoint as ckpt_lib
+from vdx import checks
+from vdx import config as config_lib
+from vdx import console as console_lib
+from vdx import logging as log_lib
+from vdx import train
+
+EXIT_OK, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 2, 3, 130
+EVAL_SEED_OFFSET = 1_000_003
+
+
+def eval_keys(config, step: int, num_seeds: int) -> jax.Array:
+    """Evaluation keys of `step`, one per seed: independent of the training keys, so a resumed
+    run evaluates exactly as an uninterrupted one."""
+    base = jax.random.key(config.seed + EVAL_SEED_OFFSET)
+    return jax.random.split(jax.random.fold_in(base, step), num_seeds)
+
+
+def per_seed(tree) -> dict[str, np.ndarray]:
+    return {k: np.asarray(v) for k, v in tree.items()}
+
+
+def divergence(state, loss_names: tuple[str, ...]) -> list[tuple[int, int, str]]:
+    """(seed, iteration, loss name) of every diverged seed of a seed-stacked state."""
+    flags_, its, codes = (np.asarray(x) for x in (state.diverged, state.diverged_iteration,
+                                                  state.diverged_loss))
+    name = lambda code: loss_names[code] if 0 <= code < len(loss_names) else str(code)
+    return [(int(i), int(its[i]), name(int(codes[i]))) for i in np.nonzero(flags_)[0]]
+
+
+def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = True,
+        console: console_lib.Console | None = None) -> int:
+    """Trains (or resumes) the run of `config` in `workdir`; returns the exit status."""
+    out = console or console_lib.Console(progress)
+    t_session = time.time()
+
+    # ---- everything that can fail without compiling
+    try:
+        config_lib.validate(config)
+    except config_lib.ConfigError as e:
+        raise checks.RunError(str(e)) from None
+    env = checks.make_env(config)
+    checks.set_matmul_precision(config.matmul_precision)
+    config_path = os.path.join(workdir, log_lib.CONFIG_FILE)
+    if os.path.isfile(config_path):
+        try:
+            ckpt_lib.check_compatible(log_lib.read_config(workdir), config,
+                                      where=f"workdir {workdir}")
+        except ckpt_lib.CheckpointMismatch as e:
+            raise checks.RunError(str(e)) from None
+    trainer = train.make_train(config, env)
+    num_seeds = config.num_seeds
+    abstract = jax.eval_shape(lambda: train.init_seeds(trainer))
+    device = jax.devices()[0]
+    memory_line = checks.check_memory(abstract, config, device)
+
+    # ---- workdir, state
+    os.makedirs(workdir, exist_ok=True)
+    out.info(f"vdx.run: {config.get('name') or '(unnamed)'} | env {config.env_name} | learner "
+             f"{config.learner} | {num_seeds} seed(s) | device {device.platform}:{device.id} "
+             f"({device.device_kind}) | matmul precision {jax.config.jax_default_matmul_precision}")
+    out.info(f"workdir: {os.path.abspath(workdir)}")
+    out.info(memory_line)
+    checkpointer = ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints"),
+                                         keep=config.keep_checkpoints)
+    try:
+        restored = checkpointer.restore_latest(abstract, config, log=out.warn)
+    except ckpt_lib.CheckpointMismatch as e:
+        raise checks.RunError(str(e)) from None
+    if restored is not None:
+        state, meta = restored
+        step, wall_before, lines = meta["step"], meta["wall_seconds"], meta["metrics_lines"]
+        out.info(f"resuming from the checkpoint of step {step} ({lines} evaluations logged, "
+                 f"{wall_before:.0f} s so far)")
+    else:
+        # Committed to the device like a restored state, so both compile to the same program.
+        state = jax.device_put(train.init_seeds(trainer), device)
+        step, wall_before, lines = 0, 0.0, 0
+    log_lib.write_config(workdir, config)
+    steps_to_env = config.num_envs * config.env_steps_per_train_step
+    log = log_lib.RunLog(workdir, config, resume_lines=lines, resume_env_steps=step * steps_to_env,
+                         console=out.info)
+
+    reported = set()
+    for seed, it, loss in divergence(state, trainer.diverged_loss_names):
+        reported.add(seed)
+        out.warn(f"seed {seed} diverged at step {it} ({loss}) before this resume; it stays "
+                 f"frozen and out of the means")
+
+    evaluate = jax.jit(jax.vmap(trainer.evaluate))
+    chunk_fns: dict[int, object] = {}
+    total = config.num_train_steps
+    last_checkpoint = step if restored is not None else -1
+    last_rec = None
+
+    def wall() -> float:
+        return wall_before + (time.time() - t_session)
+
+    start_step = step
+
+    def evaluation(train_means: dict, steps_per_second):
+        eval_metrics = per_seed(evaluate(state, eval_keys(config, step, num_seeds)))
+        seed_metrics = {k: v for k, v in train_means.items() if k != "diverged"}
+        seed_metrics.update(eval_metrics)
+        rec = log_lib.record(step, step * steps_to_env, seed_metrics, np.asarray(state.diverged),
+                             np.asarray(state.updates), wall(), steps_per_second)
+        log.log(rec)
+        done, elapsed = step - start_step, time.time() - t_session
+        eta = (total - step) * elapsed / done if done > 0 else None
+        out.info(console_lib.eval_line(rec, eta))
+        return rec
+
+    previous_handler = None
+    if hasattr(signal, "SIGTERM") and _in_main_thread():
+        previous_handler = signal.signal(signal.SIGTERM, _raise_interrupt)
+    out.start_bar(total, min(step, total))
+    try:
+        if step == 0 and log.lines == 0:
+            last_rec = evaluation({}, None)
+        while step < total:
+            n = min(config.eval_every, total - step)
+            if n not in chunk_fns:
+                chunk_fns[n] = trainer.sweep_chunk(n)
+            t0 = time.time()
+            state, metrics = chunk_fns[n](state)
+            train_means = {k: np.asarray(v).mean(axis=1) for k, v in metrics.items()}
+            step += n
+            sps = n / max(time.time() - t0, 1e-9)
+            for seed, it, loss in divergence(state, trainer.diverged_loss_names):
+                if seed not in reported:
+                    reported.add(seed)
+                    out.warn(f"seed {seed} diverged at step {it} ({loss} became non-finite): "
+                             f"frozen, excluded from the means; the other seeds go on")
+            last_rec = evaluation(train_means, sps)
+            out.advance(n, console_lib.headline(last_rec))
+            if (config.checkpoint_every == 0 or step >= total
+                    or step - max(last_checkpoint, 0) >= config.checkpoint_every):
+                checkpointer.save(step, state, config=config, wall_seconds=wall(),
+                                  metrics_lines=log.lines)
+                last_checkpoint = step
+    except KeyboardInterrupt:
+        out.close_bar()
+        log.close()
+        checkpointer.close()
+        where = (f"the latest checkpoint is step {last_checkpoint}" if last_checkpoint >= 0
+                 else "no checkpoint was written yet")
+        print(f"vdx.run: interrupted at step {step}; {where}; re-run the same command to resume "
+              f"(--workdir {workdir})", file=sys.stderr, flush=True)
+        return EXIT_INTERRUPTED
+    finally:
+        if previous_handler is not None:
+            signal.signal(signal.SIGTERM, previous_handler)
+    out.close_bar()
+    log.close()
+    checkpointer.close()
+
+    if last_rec is None:
+        recs = log_lib.read_metrics(log.path) if os.path.exists(log.path) else []
+        last_rec = recs[-1] if recs else {}
+    diverged = divergence(state, trainer.diverged_loss_names)
+    headline = console_lib.headline(last_rec) or "no evaluation"
+    summary = (f"{step} train steps ({step * steps_to_env} env steps, "
+               f"{int(np.max(np.asarray(state.updates)))} gradient updates) in {wall():.1f} s; "
+               f"{headline} (mean of {num_seeds - len(diverged)} seed(s)); workdir {workdir}")
+    if diverged:
+        which = ", ".join(f"seed {s} at step {it} ({loss})" for s, it, loss in diverged)
+        print(f"vdx.run: finished with {len(diverged)} of {num_seeds} seed(s) diverged ({which}; "
+              f"excluded from the means): {summary}", flush=True)
+        return EXIT_DIVERGED
+    print(f"vdx.run: finished: {summary}", flush=True)
+    return EXIT_OK
+
+
+def _in_main_thread() -> bool:
+    import threading
+    return threading.current_thread() is threading.main_thread()
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
