@@ -57,11 +57,13 @@ def test_a_new_learner_is_one_module_and_a_registry_entry(monkeypatch):
     config_lib.validate(c)
     trainer = train.make_train(c)
     assert trainer.diverged_loss_names == ("none", "still_loss", "parameters")
+    initial_w = np.asarray(train.init_seeds(trainer).learner["w"])
     state, metrics = trainer.sweep_chunk(100)(train.init_seeds(trainer))
     assert np.asarray(state.updates).tolist() == [100 - 64 // 4 + 1] * 2
     norm = np.asarray(metrics["action_norm"])
     assert norm[0, -1] < 0.5 * norm[0, 0]  # learning rate 1e-2: the policy goes still
-    np.testing.assert_allclose(norm[1, -1], norm[1, 0], rtol=1e-6)  # learning rate 0: unchanged
+    np.testing.assert_array_equal(state.learner["w"][1], initial_w[1])  # learning rate 0
+    assert not np.allclose(state.learner["w"][0], initial_w[0])
     ev = jax.jit(jax.vmap(trainer.evaluate))(state, jax.random.split(jax.random.key(0), 2))
     assert ev["eval_return"].shape == (2,)
 
