@@ -36,7 +36,7 @@ from __future__ import annotations
 import functools
 import math
 import os
-from typing import Any, Sequence
+from typing import Sequence
 
 import jax
 import jax.numpy as jnp
