@@ -524,13 +524,13 @@ def test_cli_bad_input_exits_2_with_one_line(saved, tmp_path, capsys):
 @pytest.fixture(scope="module")
 def pointmass_run(tmp_path_factory):
     """A tiny trained PointMass TD3 run (the smoke variant, 30 train steps), in process."""
-    from vdx import run
+    from vdx import cli, console, loop
     workdir = str(tmp_path_factory.mktemp("pm_run") / "run")
-    config = run.parse_args(["--config", "experiments/pointmass_td3.py:smoke",
+    config = cli.parse_args(["--config", "experiments/pointmass_td3.py:smoke",
                              "--config.num_train_steps=30", "--config.eval_every=30",
                              "--config.min_replay_size=32", "--workdir", workdir])[0]
-    assert run.run(config, workdir, progress=False,
-                   console=run.Console(progress=False)) == 0
+    assert loop.run(config, workdir, progress=False,
+                    console=console.Console(progress=False)) == loop.EXIT_OK
     return workdir
 
 

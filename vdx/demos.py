@@ -705,20 +705,20 @@ def info_text(demos: Demonstrations, per_trajectory: bool = False) -> str:
 # ================================================================================ experts
 def load_policy(run_dir: str, seed_index: int = 0):
     """(config, env, policy_fn) of a vdx training run: the config of RUN_DIR/config.json, its env
-    and the deterministic actor mu of seed `seed_index` from the latest checkpoint (learner only,
+    and the deterministic policy of seed `seed_index` from the latest checkpoint (learner only,
     read-only), as `policy_fn(obs, desired_goal) -> action` (pure, traceable).
-    `policy_fn.description` names the run, step and seed. DemoError when RUN_DIR is not a run,
-    has no checkpoint, or the seed index is out of range.
+    `policy_fn.description` names the run, learner, step and seed. DemoError when RUN_DIR is not
+    a run, has no checkpoint, or the seed index is out of range.
 
-    This is the one place that knows how a run stores its policy (today: `vdx.train.make_train`,
-    `TrainState.ac.actor`, `trainer.ac.policy` on `concat(goal, obs)`, as vdx.render does); adapt
-    it here when the learner interface changes.
+    This is the one place that knows how a run stores its policy (the learner interface:
+    `train.make_train`, `train.init_seeds` for the state's shapes, `train.seed_policy`; as
+    vdx.render does).
     """
     import jax
 
     from vdx import checkpoint as ckpt_lib
+    from vdx import checks, train
     from vdx import logging as log_lib
-    from vdx import run, train
 
     if not os.path.isfile(os.path.join(run_dir, log_lib.CONFIG_FILE)):
         raise DemoError(f"--expert {run_dir}: not a run directory (no {log_lib.CONFIG_FILE}); "
@@ -728,16 +728,15 @@ def load_policy(run_dir: str, seed_index: int = 0):
         raise DemoError(f"--seed-index={seed_index} is invalid for {run_dir}; accepted: 0 .. "
                         f"{config.num_seeds - 1} (the run has {config.num_seeds} seeds)")
     try:
-        env = run._make_env(config)
-    except run.RunError as e:
-        raise DemoError(f"--expert {run_dir}: {e}") from None
-    run._set_matmul_precision(config.matmul_precision)
-    trainer = train.make_train(config, env)
-    keys = jax.random.split(jax.random.key(config.seed), config.num_seeds)
-    abstract = jax.eval_shape(jax.vmap(trainer.init), keys, train.stacked_hparams(config))
+        env = checks.make_env(config)
+        checks.set_matmul_precision(config.matmul_precision)
+    except checks.RunError as e:
+        raise DemoError(f"--expert {run_dir}: {_first_line(e)}") from None
     if not os.path.isdir(os.path.join(run_dir, "checkpoints")):
         raise DemoError(f"--expert {run_dir}: no checkpoint yet; accepted: a run with at least "
                         f"one checkpoint")
+    trainer = train.make_train(config, env)
+    abstract = jax.eval_shape(lambda: train.init_seeds(trainer))
     absl_logger = logging.getLogger("absl")  # orbax's notes about read-only options
     absl_level = absl_logger.level
     absl_logger.setLevel(logging.ERROR)
@@ -757,10 +756,10 @@ def load_policy(run_dir: str, seed_index: int = 0):
         raise DemoError(f"--expert {run_dir}: no readable checkpoint; accepted: a run with at "
                         f"least one checkpoint")
     state, meta = restored
-    actor = jax.tree.map(lambda x: x[seed_index], state.ac.actor)
+    policy = train.seed_policy(trainer, state, seed_index)
 
     def policy_fn(obs, desired_goal):
-        return trainer.ac.policy(actor, train.goal_state(obs, desired_goal))
+        return policy(obs, desired_goal)
 
     policy_fn.description = (f"vdx run {os.path.abspath(run_dir)} (learner {config.learner}, "
                              f"step {meta['step']}, seed index {seed_index})")
