@@ -1,8 +1,9 @@
 """Demonstration files (vdx/demos.py): record, round trip, validation, info, selection, CLI.
 
 A fake 2-D point env with the locomotion envs' physics hooks (`physics`, `observe`, `nq`, `nv`,
-`previous_action`) stands in for MJX in most tests; one test records on PointMass through a tiny
-trained run (load_policy and the `record --expert` CLI).
+`previous_action`) stands in for MJX in most tests; one test records from a PointMass run
+directory (load_policy and the `record --expert` CLI), one from a fixed policy on the MJX
+HalfCheetah.
 """
 
 from __future__ import annotations
@@ -523,22 +524,44 @@ def test_cli_bad_input_exits_2_with_one_line(saved, tmp_path, capsys):
 # ================================================================================ experts
 @pytest.fixture(scope="module")
 def pointmass_run(tmp_path_factory):
-    """A tiny trained PointMass TD3 run (the smoke variant, 30 train steps), in process."""
-    from vdx import cli, console, loop
+    """A PointMass TD3 run directory as vdx.run writes it (config.json, checkpoints/<step>/),
+    holding the initial state with every float leaf of the learner shifted by +0.05, saved as
+    step 7: what load_policy restores must be that policy, not a fresh init. (No training:
+    compiling a train chunk costs ~30 s on a cold 2-core CPU and adds nothing to what
+    load_policy reads.)"""
+    from vdx import checkpoint as ckpt_lib
+    from vdx import checks, cli, train
+    from vdx import logging as log_lib
     workdir = str(tmp_path_factory.mktemp("pm_run") / "run")
+    os.makedirs(workdir)
     config = cli.parse_args(["--config", "experiments/pointmass_td3.py:smoke",
-                             "--config.num_train_steps=30", "--config.eval_every=30",
-                             "--config.min_replay_size=32", "--workdir", workdir])[0]
-    assert loop.run(config, workdir, progress=False,
-                    console=console.Console(progress=False)) == loop.EXIT_OK
-    return workdir
+                             "--workdir", workdir])[0]
+    trainer = train.make_train(config, checks.make_env(config))
+    state = train.init_seeds(trainer)
+    shifted = jax.tree.map(lambda x: x + 0.05 if jnp.issubdtype(x.dtype, jnp.floating) else x,
+                           state.learner)
+    state = state.replace(learner=shifted)
+    log_lib.write_config(workdir, config)
+    checkpointer = ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints"))
+    try:
+        checkpointer.save(7, state, config=config, wall_seconds=0.0, metrics_lines=0)
+    finally:
+        checkpointer.close()
+    return workdir, trainer, state
 
 
 def test_load_policy_and_record_cli(pointmass_run, tmp_path, capsys):
-    config, env, policy_fn = D.load_policy(pointmass_run)
-    assert config.env_name == "PointMass" and "step 30" in policy_fn.description
+    run_dir, trainer, saved_state = pointmass_run
+    config, env, policy_fn = D.load_policy(run_dir)
+    assert config.env_name == "PointMass" and "step 7" in policy_fn.description
+    from vdx import train
+    reference = train.seed_policy(trainer, saved_state, 0)
+    obs, goal = jnp.array([0.3, -0.2]), jnp.array([-0.5, 0.4])
+    np.testing.assert_array_equal(policy_fn(obs, goal), reference(obs, goal))
+    fresh = train.seed_policy(trainer, train.init_seeds(trainer), 0)
+    assert not np.allclose(policy_fn(obs, goal), fresh(obs, goal))  # restored, not re-initialised
     out = str(tmp_path / "pm.npz")
-    argv = ["record", "--expert", pointmass_run, "--episodes", "3", "--out", out,
+    argv = ["record", "--expert", run_dir, "--episodes", "3", "--out", out,
             "--seed", "5", "--chunk-size", "2", "--min-return=-1e9"]
     assert D.main(argv) == 0
     captured = capsys.readouterr()
@@ -548,24 +571,22 @@ def test_load_policy_and_record_cli(pointmass_run, tmp_path, capsys):
     demos = D.load(out)  # validated against the named env, PointMass
     assert demos.env_name == "PointMass" and demos.num_trajectories == 3
     assert demos.nq == demos.nv == 0  # PointMass has no physics hooks
-    assert pointmass_run in demos.source and "reset seed 5" in demos.source
+    assert run_dir in demos.source and "reset seed 5" in demos.source
     # the actions are the restored deterministic policy's on the stored observations; the goal is
     # not stored, so recompute it from the same reset keys
     keys = jax.random.split(jax.random.key(5), 3)
     goals = np.stack([np.asarray(env.reset(k).desired_goal) for k in keys])
     n = int(demos.lengths[0])
-    expected = jax.vmap(policy_fn, in_axes=(0, None))(demos.obs[0, :n], goals[0])
+    expected = jax.vmap(reference, in_axes=(0, None))(demos.obs[0, :n], goals[0])
     np.testing.assert_allclose(demos.actions[0, :n], expected, rtol=1e-5, atol=1e-6)
     with pytest.raises(D.DemoError) as excinfo:
-        D.load_policy(pointmass_run, seed_index=1)
+        D.load_policy(run_dir, seed_index=1)
     assert "--seed-index=1" in one_line_error(excinfo)
 
 
 def test_record_on_locomotion_env(tmp_path):
-    """Records a fixed policy on the MJX HalfCheetah (skipped until envs/locomotion lands) and
-    reads it back bit-identical; the stored observations are what the env observes in qpos/qvel."""
-    if "HalfCheetah" not in envs.names():
-        pytest.skip("envs.make('HalfCheetah') is not registered yet (envs/locomotion)")
+    """Records a fixed policy on the MJX HalfCheetah and reads it back bit-identical; the stored
+    observations are what the env observes in qpos/qvel, and another variant derives from them."""
     env = envs.make("HalfCheetah")
     policy = lambda obs, goal: 0.5 * jnp.sin(jnp.arange(env.action_size, dtype=jnp.float32))
     demos = D.record(env, policy, 2, jax.random.key(0), env_name="HalfCheetah", max_steps=20,
@@ -574,3 +595,7 @@ def test_record_on_locomotion_env(tmp_path):
     np.testing.assert_array_equal(demos.lengths, [20, 20])
     loaded = D.load(D.save(demos, tmp_path / "cheetah.npz"))  # check_env: named env, observe
     assert D.equal(loaded, demos)
+    # the non-exploitable variant from the same file: the 17-D obs without index 8 (qvel[0])
+    states = D.load_states(tmp_path / "cheetah.npz", envs.make("HalfCheetah-NonExploitable"),
+                           every=5, offset=2)
+    np.testing.assert_allclose(states, np.delete(demos.obs[0, 2::5], 8, axis=1), rtol=1e-6)
