@@ -30,7 +30,8 @@ read).
 
 float64 float fields and any integer dtype of `lengths` are accepted on load and converted to
 float32 / int32; other keys in the archive are ignored. An episode ends at the first step with
-`done` (termination or the env's time limit) or after `max_steps`.
+`done` (termination or the env's time limit) or after `max_steps`. Goals (`desired_goal` of
+goal-conditioned envs) are not stored: locomotion demonstrations have none.
 
 Why npz and not HDF5 in the GAIL layout (`obs_B_T_Do`, `a_B_T_Da`, `r_B_T`, `len_B`): numpy
 reads and writes it with no extra dependency (h5py is not one of vdx's), it loads without pickle,
@@ -43,7 +44,9 @@ Selection (`select`, `select_pairs`) is pure and takes its settings as plain arg
 config can hold them (`AUTHORS_HALFCHEETAH`, `AUTHORS_HUMANOID`). With an `env`, observations are
 derived from qpos/qvel through `env.observe(qpos, qvel, previous_action)`, so any observation
 variant of the same physics (e.g. HalfCheetah-NonExploitable from a HalfCheetah file) comes from
-one file.
+one file. `load_states(path, env, **selection)` is what a config resolves to: load, check
+against the named env and the config's env, select, each failure a DemoError before anything
+trains.
 
 Every malformed file or argument raises `DemoError`, one line naming the file, the field and
 what is accepted; the CLI prints it and exits with status 2, writing nothing.
