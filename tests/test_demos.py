@@ -41,9 +41,11 @@ class FakePoint(Env):
     def action_size(self) -> int:
         return 2
 
-    def observe(self, qpos, qvel, previous_action):
+    def _observation(self, qpos, qvel, previous_action):
         parts = [qpos, qvel] + ([previous_action] if self.previous_action else [])
         return jnp.concatenate(parts).astype(jnp.float32)
+
+    observe = _observation
 
     def physics(self, state: State):
         return state.data["qpos"], state.data["qvel"]
@@ -54,7 +56,7 @@ class FakePoint(Env):
         qvel = jnp.zeros(2, jnp.float32)
         data = {"qpos": qpos, "qvel": qvel}
         empty = jnp.zeros(0, jnp.float32)
-        return make_state(data, self.observe(qpos, qvel, jnp.zeros(2, jnp.float32)), empty,
+        return make_state(data, self._observation(qpos, qvel, jnp.zeros(2, jnp.float32)), empty,
                           empty, key)
 
     def step(self, state: State, action) -> State:
@@ -65,12 +67,19 @@ class FakePoint(Env):
         out = jnp.any(jnp.abs(qpos) > self.bound)
         done = jnp.logical_or(out, steps >= self.episode_length).astype(jnp.float32)
         empty = jnp.zeros(0, jnp.float32)
-        return make_state({"qpos": qpos, "qvel": qvel}, self.observe(qpos, qvel, action), empty,
+        return make_state({"qpos": qpos, "qvel": qvel}, self._observation(qpos, qvel, action), empty,
                           empty, state.key, reward=-jnp.linalg.norm(qpos), done=done,
                           terminated=out.astype(jnp.float32), step_count=steps)
 
 
 envs.register("FakePoint", FakePoint)
+
+
+class Hookless(FakePoint):
+    """The same point without the physics hooks (like PointMass or the Fetch envs)."""
+
+    physics = None
+    observe = None
 
 
 def push_right(obs, goal):
@@ -432,10 +441,11 @@ def test_load_states_resolves_a_config_selection(saved, recorded):
     with pytest.raises(D.DemoError) as excinfo:
         D.load_states(saved, FakePoint(), trajectories=(0,), offset=50)
     assert "offset=50 selects no step" in one_line_error(excinfo)
-    from envs.pointmass import PointMass
     with pytest.raises(D.DemoError) as excinfo:
-        D.load_states(saved, PointMass(), offset=0)
-    assert "'qpos' has size 2 but the config's env PointMass" in one_line_error(excinfo)
+        D.load_states(saved, Hookless(), offset=0)
+    assert "'qpos' has size 2 but the config's env Hookless" in one_line_error(excinfo)
+    hookless = D.record(Hookless(), push_right, 2, jax.random.key(0))
+    assert hookless.nq == hookless.nv == 0  # recorded without a physical state
 
 
 def test_record_rejects_a_policy_of_the_wrong_action_size():
@@ -451,9 +461,8 @@ def test_select_with_incompatible_env_gives_one_line_error(recorded):
     with pytest.raises(D.DemoError) as excinfo:
         D.select(recorded, env=Wider())
     assert "'qpos' has size 2" in one_line_error(excinfo)
-    from envs.pointmass import PointMass
     with pytest.raises(D.DemoError) as excinfo:
-        D.select(recorded, env=PointMass())
+        D.select(recorded, env=Hookless())
     assert "no physics/observe hooks" in one_line_error(excinfo)
 
 
@@ -570,7 +579,7 @@ def test_load_policy_and_record_cli(pointmass_run, tmp_path, capsys):
     assert "3/3 episodes have return >= -1e+09" in captured.err
     demos = D.load(out)  # validated against the named env, PointMass
     assert demos.env_name == "PointMass" and demos.num_trajectories == 3
-    assert demos.nq == demos.nv == 0  # PointMass has no physics hooks
+    assert (demos.nq, demos.nv) == D.env_nq_nv(env)
     assert run_dir in demos.source and "reset seed 5" in demos.source
     # the actions are the restored deterministic policy's on the stored observations; the goal is
     # not stored, so recompute it from the same reset keys
