@@ -482,6 +482,32 @@ def test_select_pairs_for_behaviour_cloning(recorded):
     np.testing.assert_array_equal(actions, recorded.actions[1, t])
 
 
+def test_reobserve_into_another_variant(saved, recorded, tmp_path, capsys):
+    out = str(tmp_path / "with_action.npz")
+    argv = ["reobserve", str(saved), "--env", "FakePoint",
+            "--env-kwargs", '{"previous_action": true, "bound": 0.6}', "--out", out]
+    assert D.main(argv) == 0
+    assert "obs 4 -> 6" in capsys.readouterr().err
+    converted = D.load(out)  # consistent with the env it now names
+    assert converted.env_kwargs == {"previous_action": True, "bound": 0.6}
+    assert "re-derived from FakePoint(bound=0.6, episode_length=12)" in converted.source
+    n = int(recorded.lengths[1])
+    np.testing.assert_allclose(converted.obs[1, 1:n, :4], recorded.obs[1, 1:n], rtol=1e-6)
+    np.testing.assert_array_equal(converted.obs[1, 1:n, 4:], recorded.actions[1, :n - 1])
+    assert not converted.obs[1, 0, 4:].any() and not converted.obs[1, n:].any()
+    for field in ("actions", "rewards", "lengths", "qpos", "qvel", "returns"):
+        assert getattr(converted, field).tobytes() == getattr(recorded, field).tobytes(), field
+    bad = ["reobserve", str(saved), "--env", "FakePoint", "--env-kwargs", "[1]", "--out",
+           str(tmp_path / "x.npz")]
+    assert D.main(bad) == 2
+    assert "--env-kwargs='[1]'" in capsys.readouterr().err
+    assert D.main(["reobserve", str(saved), "--env", "Nope", "--out",
+                   str(tmp_path / "x.npz")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "'Nope' is not a registered env" in err, err
+    assert not os.path.exists(tmp_path / "x.npz")
+
+
 # ================================================================================ info / CLI
 def test_info_output(saved, recorded, capsys):
     assert D.main(["info", str(saved), "--trajectories", "--check-env"]) == 0

@@ -4,6 +4,7 @@
                                [--seed-index I] [--max-steps T] [--chunk-size K]
                                [--min-return R] [--force]
     python -m vdx.demos info FILE.npz [--trajectories] [--check-env]
+    python -m vdx.demos reobserve FILE.npz --env NAME [--env-kwargs JSON] --out FILE.npz [--force]
 
 File format (`FORMAT_VERSION` 1): one `np.savez_compressed` archive, read with
 `allow_pickle=False`. B trajectories padded to a common T steps; step t of trajectory b
@@ -682,6 +683,25 @@ def filter_returns(demos: Demonstrations, min_return: float) -> Demonstrations:
     return subset(demos, keep)
 
 
+def reobserve(demos: Demonstrations, env, env_name: str, env_kwargs: dict | None = None,
+              ) -> Demonstrations:
+    """The same trajectories with `obs` re-derived in another observation variant of the same
+    physics, `env` (built as `envs.make(env_name, **env_kwargs)`): obs[b, t] =
+    `env.observe(qpos[b, t], qvel[b, t], actions[b, t-1])`. Actions, rewards, returns, lengths
+    and qpos/qvel are kept (rewards stay the recording env's; `source` says so). E.g. a Humanoid
+    recording (348-D observations) becomes a Humanoid-NonExploitable file (43-D), a ninth of its
+    size. DemoError when the physics does not match."""
+    _check_derivable(demos, env)
+    b, t = np.nonzero(np.arange(demos.max_length)[None, :] < demos.lengths[:, None])
+    derived = derive_observations(demos, env, b, t)
+    obs = np.zeros(demos.obs.shape[:2] + (derived.shape[1],), np.float32)
+    obs[b, t] = derived
+    source = (f"{demos.source}; observations re-derived from {demos.env_description()} "
+              f"(rewards are its)")
+    return dataclasses.replace(demos, obs=obs, env_name=env_name,
+                               env_kwargs=dict(env_kwargs or {}), source=source, path="")
+
+
 # ================================================================================ info
 def info_text(demos: Demonstrations, per_trajectory: bool = False) -> str:
     """What `python -m vdx.demos info` prints: source, trajectories, lengths, returns
@@ -796,6 +816,14 @@ def _parser() -> argparse.ArgumentParser:
     rec.add_argument("--min-return", type=float, default=None,
                      help="keep only episodes with at least this return (error if none)")
     rec.add_argument("--force", action="store_true", help="overwrite FILE if it exists")
+    reo = sub.add_parser("reobserve", help="re-derive a file's observations in another "
+                                           "variant of the same physics (from qpos/qvel)")
+    reo.add_argument("file", metavar="FILE")
+    reo.add_argument("--env", required=True, metavar="NAME", help="registered env name")
+    reo.add_argument("--env-kwargs", default="{}", metavar="JSON",
+                     help='its settings as a JSON object, e.g. \'{"previous_action": true}\'')
+    reo.add_argument("--out", required=True, metavar="FILE", help="output .npz")
+    reo.add_argument("--force", action="store_true", help="overwrite FILE if it exists")
     inf = sub.add_parser("info", help="describe a demonstration file")
     inf.add_argument("file", metavar="FILE")
     inf.add_argument("--trajectories", action="store_true",
@@ -803,6 +831,33 @@ def _parser() -> argparse.ArgumentParser:
     inf.add_argument("--check-env", action="store_true",
                      help="also build the named env and check the file against it")
     return parser
+
+
+def _check_out(out: str, force: bool) -> None:
+    if not out.endswith(".npz"):
+        raise DemoError(f"--out={out!r} is invalid; accepted: a file name ending in .npz")
+    if os.path.exists(out) and not force:
+        raise DemoError(f"--out={out!r} exists; accepted: a new file, or --force to overwrite it")
+
+
+def _reobserve_command(args, log) -> str:
+    _check_out(args.out, args.force)
+    try:
+        env_kwargs = json.loads(args.env_kwargs)
+    except json.JSONDecodeError as e:
+        raise DemoError(f"--env-kwargs={args.env_kwargs!r} is not valid JSON ({e.msg}); "
+                        f"accepted: a JSON object of env settings") from None
+    if not isinstance(env_kwargs, dict):
+        raise DemoError(f"--env-kwargs={args.env_kwargs!r} is invalid; accepted: a JSON object")
+    demos = load(args.file)
+    target = make_named_env(dataclasses.replace(demos, env_name=args.env, env_kwargs=env_kwargs,
+                                                path=f"--env {args.env}"))
+    converted = reobserve(demos, target, args.env, env_kwargs)
+    save(converted, args.out)
+    log(f"vdx.demos: wrote {args.out}: {converted.num_trajectories} trajectories, obs "
+        f"{demos.observation_size} -> {converted.observation_size} "
+        f"({converted.env_description()})")
+    return args.out
 
 
 def _record_command(args, log) -> str:
@@ -813,11 +868,7 @@ def _record_command(args, log) -> str:
         if value is not None and value < 1:
             raise DemoError(f"--{name.replace('_', '-')}={value} is invalid; accepted: an "
                             f"integer >= 1")
-    if not args.out.endswith(".npz"):
-        raise DemoError(f"--out={args.out!r} is invalid; accepted: a file name ending in .npz")
-    if os.path.exists(args.out) and not args.force:
-        raise DemoError(f"--out={args.out!r} exists; accepted: a new file, or --force to "
-                        f"overwrite it")
+    _check_out(args.out, args.force)
     if not os.path.isdir(args.expert):
         raise DemoError(f"--expert {args.expert}: no such directory; accepted: the workdir of a "
                         f"`python -m vdx.run` training run")
@@ -864,6 +915,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "record":
             print(_record_command(args, log))
+        elif args.command == "reobserve":
+            print(_reobserve_command(args, log))
         else:
             demos = load(args.file, check_env=args.check_env)
             print(info_text(demos, per_trajectory=args.trajectories))
