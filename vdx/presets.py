@@ -43,6 +43,133 @@ def pointmass(learner: str) -> ml_collections.ConfigDict:
     c.uvd.reward_factor = 0.1
     c.eval_every = 1_000
     c.eval_episodes = 100
+    # the imitation learners' demonstrations on this domain (a scripted path; unused by others)
+    c.demos.path = POINTMASS_DEMOS
+    c.demos.trajectories, c.demos.every, c.demos.offset = (0,), 2, 0
+    return c
+
+
+# The small imitation task (vdi / bc): a goal-less point mass starting at (-0.8, -0.5) and a
+# scripted demonstration (demos/record_scripted.py) that goes right to x = 0, then up to y = 0.5
+# and stays there; no reward.
+POINTMASS_DEMOS = "demos/pointmass_path.npz"
+POINTMASS_PATH_ENV = {"goals": False, "start": (-0.8, -0.5), "start_noise": 0.02,
+                      "episode_length": 30}
+
+
+def pointmass_imitation(learner: str) -> ml_collections.ConfigDict:
+    """Imitate the demonstrated point-mass path (CPU, a minute or two): `vdi` from every second
+    demonstrated state (15 states, no actions), `bc` from all 30 state-action pairs.
+
+    VDI at small scale: gamma 0.98 (offsets with ratio gamma^2), Adam 1e-3 everywhere, 64-64
+    networks, 4 coupling layers of 64-64, spatial smoothing 0.1 (normalised units), the frozen
+    flows and demo weights refreshed every 500 updates, critic from update 500, actor from 1000,
+    exploration sigma 0.3."""
+    c = pointmass(learner)
+    c.name = f"pointmass_{learner}"
+    c.env_kwargs = ml_collections.ConfigDict(dict(POINTMASS_PATH_ENV))
+    c.demos.every = 1  # all 30 pairs (experiments/pointmass_vdi.py: every second state)
+    c.gamma = 0.98
+    c.num_envs = 8
+    c.updates_per_train_step = 2
+    c.num_train_steps = 2_500
+    c.replay_size = 50_000
+    c.min_replay_size = 1_000
+    c.batch_size = 128
+    c.exploration_noise = 0.3
+    c.actor_burnin = 1_000
+    c.tau = 0.01
+    c.optimizer = "adam"
+    c.actor_lr = c.critic_lr = 1e-3
+    c.actor_hidden = c.critic_hidden = (64, 64)
+    c.vdi.flow_lr = 1e-3
+    c.vdi.flow_hidden = (64, 64)
+    c.vdi.flow_layers = 4
+    c.vdi.density_window = 10_000
+    c.vdi.density_burnin = 500
+    c.vdi.target_period = c.vdi.target_period_early = 500
+    c.eval_every = 500
+    c.eval_episodes = 10
+    return c
+
+
+# VDI on the non-exploitable MJX locomotion envs: env, shipped demonstrations, selection
+# (vdx.demos.AUTHORS_*), and the settings where HalfCheetah and Humanoid differ (spec section 5).
+LOCOMOTION_VDI = {
+    "halfcheetah": dict(
+        env_name="HalfCheetah-NonExploitable", demos="demos/halfcheetah_nonexploitable.npz",
+        variant="states", critic_lr=3e-4, flow_lr=1e-5, flow_weight_decay=1e-5,
+        temporal_smoothing=0.0, exploration_noise=0.3, exploration_decay_updates=250_000,
+        actor_burnin=9_000, density_burnin=8_000, target_period=8_000, target_early_updates=0,
+        critic_output_bias=-1.0, updates=1_000_000),
+    "humanoid": dict(
+        env_name="Humanoid-NonExploitable", demos="demos/humanoid_nonexploitable.npz",
+        variant="states+previous_action", critic_lr=1e-4, flow_lr=2e-5,
+        flow_weight_decay=1e-6, temporal_smoothing=0.98, exploration_noise=0.1,
+        exploration_decay_updates=0, actor_burnin=8_000, density_burnin=5_000,
+        target_period=50_000, target_early_updates=50_000, critic_output_bias=0.0,
+        updates=2_500_000),
+}
+
+
+def locomotion_vdi(task: str) -> ml_collections.ConfigDict:
+    """VDI with the authors' code settings (../shared/docs/vdi-spec.md sections 4-5): one
+    demonstrated trajectory, every 20th state from step 10 (50 states; Humanoid: (s_{t+1}, a_t)
+    through the env's previous-action observation), gamma 0.995, batch 256, replay 1.5M, flow
+    window 500k, 4-step offsets with ratio gamma^N, RMSprop, policy lr 3e-4, Polyak 0.005, no
+    target noise, 400-300 policy and 400-400 critics (leaky ReLU, output / 10), 5 coupling layers
+    of 400-400, spatial smoothing 0.1, density factor 4, 10 env steps per update (100 envs step
+    once per train step of 10 updates), evaluation every 20k updates; HalfCheetah: critic lr
+    3e-4, flow lr 1e-5 (L2 1e-5), exploration 0.3 then 0.1 from update 250k, burn-in 9000 / 8000,
+    refresh every 8000, 1M updates; Humanoid: critic lr 1e-4, flow lr 2e-5 (L2 1e-6), temporal
+    smoothing 0.98, exploration 0.1, burn-in 8000 / 5000, refresh every 5000 until 50k then
+    every 50k, critic bias 0, 2.5M updates."""
+    if task not in LOCOMOTION_VDI:
+        raise ValueError(f"locomotion task={task!r}; accepted: {', '.join(LOCOMOTION_VDI)}")
+    t = LOCOMOTION_VDI[task]
+    c = _learner_defaults(base_config(), "vdi")
+    c.name = f"{task}_vdi"
+    c.env_name = t["env_name"]
+    c.demos.path = t["demos"]
+    c.demos.trajectories, c.demos.every, c.demos.offset = (0,), 20, 10
+    c.demos.variant = t["variant"]
+    c.gamma = 0.995
+    c.batch_size = 256
+    c.replay_size = 1_500_000
+    c.min_replay_size = 1_000
+    c.num_envs = 100
+    c.env_steps_per_train_step = 1
+    c.updates_per_train_step = 10
+    c.num_train_steps = t["updates"] // c.updates_per_train_step
+    c.optimizer = "rmsprop"
+    c.actor_lr = 3e-4
+    c.critic_lr = t["critic_lr"]
+    c.tau = 0.005
+    c.target_noise = 0.0
+    c.exploration_noise = t["exploration_noise"]
+    c.explore_with_target_policy = True
+    c.actor_burnin = t["actor_burnin"]
+    c.actor_hidden = (400, 300)
+    c.critic_hidden = (400, 400)
+    c.activation = "leaky_relu"
+    v = c.vdi
+    v.flow_lr, v.flow_weight_decay = t["flow_lr"], t["flow_weight_decay"]
+    v.flow_layers, v.flow_hidden = 5, (400, 400)
+    v.density_window = 500_000
+    v.sequence_length = 4
+    v.spatial_smoothing = 0.1
+    v.temporal_smoothing = t["temporal_smoothing"]
+    v.density_factor = 4.0
+    v.density_burnin = t["density_burnin"]
+    v.target_period = t["target_period"]
+    v.target_period_early = 5_000
+    v.target_early_updates = t["target_early_updates"]
+    v.critic_output_bias = t["critic_output_bias"]
+    v.exploration_decay_updates = t["exploration_decay_updates"]
+    v.exploration_decay_noise = 0.1
+    v.normalization_rollouts = 10
+    c.eval_every = 2_000  # train steps: 20k updates
+    c.eval_episodes = 10
     return c
 
 
@@ -96,4 +223,41 @@ def fetch(task: str, learner: str) -> ml_collections.ConfigDict:
     c.num_train_steps = 2_000_000
     c.eval_every = 10_000
     c.eval_episodes = 50
+    return c
+
+
+def locomotion_expert(env_name: str) -> ml_collections.ConfigDict:
+    """TD3 experts on the standard-reward MJX locomotion envs (the paper's HalfCheetah expert was
+    TD3-trained). Fujimoto et al.'s TD3 settings: 256-256 ReLU networks, Adam 3e-4, batch 256,
+    gamma 0.99, Polyak 0.005, target-policy smoothing 0.2 clipped at 0.5, actor delay 2,
+    exploration sigma 0.1 around the online actor, 25k uniformly random steps first; a linear
+    critic head (returns are in the thousands). For GPU throughput 64 envs step together and
+    each train step makes 64 updates (one update per env step, as in the original)."""
+    c = _learner_defaults(base_config(), "td3")
+    c.name = f"{env_name.lower().replace('-', '_')}_expert"
+    c.env_name = env_name
+    c.num_envs = 64
+    c.env_steps_per_train_step = 1
+    c.updates_per_train_step = 64
+    c.num_train_steps = 50_000  # 3.2M env steps and updates; stop earlier when good enough
+    c.replay_size = 1_000_000
+    c.min_replay_size = 25_600
+    c.random_action_steps = 400  # per env: 25.6k uniformly random steps in all
+    c.batch_size = 256
+    c.gamma = 0.99
+    c.tau = 0.005
+    c.policy_delay = 2
+    c.target_noise = 0.2
+    c.target_noise_clip = 0.5
+    c.actor_burnin = 0
+    c.exploration_noise = 0.1
+    c.explore_with_target_policy = False
+    c.optimizer = "adam"
+    c.actor_lr = c.critic_lr = 3e-4
+    c.actor_hidden = c.critic_hidden = (256, 256)
+    c.activation = "relu"
+    c.critic_output = "linear"
+    c.eval_every = 500  # 32k env steps
+    c.eval_episodes = 8
+    c.matmul_precision = "default"  # no exp(log F) targets here: TF32 is safe and faster
     return c
