@@ -689,8 +689,8 @@ def reobserve(demos: Demonstrations, env, env_name: str, env_kwargs: dict | None
     physics, `env` (built as `envs.make(env_name, **env_kwargs)`): obs[b, t] =
     `env.observe(qpos[b, t], qvel[b, t], actions[b, t-1])`. Actions, rewards, returns, lengths
     and qpos/qvel are kept (rewards stay the recording env's; `source` says so). E.g. a Humanoid
-    recording (348-D observations) becomes a Humanoid-NonExploitable file (43-D), a ninth of its
-    size. DemoError when the physics does not match."""
+    recording (348-D observations) becomes a Humanoid-NonExploitable file (43-D, + 17 with the
+    previous action), about 40% of its size. DemoError when the physics does not match."""
     _check_derivable(demos, env)
     b, t = np.nonzero(np.arange(demos.max_length)[None, :] < demos.lengths[:, None])
     derived = derive_observations(demos, env, b, t)
