@@ -6,6 +6,7 @@ leftover tmp dir, a partially written step dir, a real SIGKILL during a save), c
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -199,3 +200,81 @@ def test_config_mismatch_is_refused(tmp_path):
     listed = config_lib.base_config()
     listed.actor_hidden = [400, 400]
     assert ckpt_lib.config_differences(config, listed) == []
+
+
+# ------------------------------------------------------------------------------ checksums
+def _flip_byte(path) -> None:
+    """One byte inverted in the middle of `path`: same size, different bytes."""
+    with open(path, "r+b") as f:
+        f.seek(os.path.getsize(path) // 2)
+        b = f.read(1)
+        f.seek(-1, os.SEEK_CUR)
+        f.write(bytes([b[0] ^ 0xFF]))
+
+
+def _largest_file(directory) -> str:
+    files = [os.path.join(root, n) for root, _, names in os.walk(directory) for n in names]
+    return max(files, key=os.path.getsize)
+
+
+def test_checksums_written_with_every_step(tmp_path):
+    c = ckpt_lib.Checkpointer(tmp_path / "ckpt", keep=3)
+    for step in (1, 2, 3):
+        save(c, step, make_state(step))
+    for step in (1, 2, 3):  # later saves and deletions leave the earlier steps' files as written
+        step_dir = str(tmp_path / "ckpt" / str(step))
+        sums = json.load(open(os.path.join(step_dir, ckpt_lib.CHECKSUMS_FILE)))
+        assert sums["algorithm"] == "sha256"
+        assert any(p.startswith("learner/") for p in sums["files"])
+        assert any(p.startswith("replay/") for p in sums["files"])
+        assert ckpt_lib.verify_checksums(step_dir) is True
+    assert c.restore_meta(3)["format"] == ckpt_lib.FORMAT == 2
+
+
+@pytest.mark.parametrize("item", ["learner", "replay", "meta"])
+def test_flipped_bytes_fall_back_to_previous(tmp_path, item):
+    """A checkpoint file with bytes flipped at the same size is caught on restore (not loaded):
+    the step is moved aside with a warning naming the file, and the previous step restored."""
+    directory = tmp_path / "ckpt"
+    c = ckpt_lib.Checkpointer(directory, keep=3)
+    save(c, 1, make_state(1))
+    save(c, 2, make_state(2))
+    damaged = _largest_file(directory / "2" / item)
+    size = os.path.getsize(damaged)
+    _flip_byte(damaged)
+    assert os.path.getsize(damaged) == size
+    rel = os.path.relpath(damaged, directory / "2")
+    if item == "replay":  # vdx.render reads the learner only: a damaged buffer does not stop it
+        reader = ckpt_lib.Checkpointer(directory, read_only=True)
+        _, meta = reader.restore_latest(jax.eval_shape(make_state), replay=False,
+                                        log=pytest.fail)
+        assert meta["step"] == 2
+    warnings = []
+    restored, meta = c.restore_latest(jax.eval_shape(make_state), log=warnings.append)
+    assert meta["step"] == 1 and ckpt_lib.tree_equal(restored, make_state(1))
+    assert len(warnings) == 1, warnings
+    assert warnings[0].startswith(f"warning: checkpoint step 2 is damaged (the bytes of {rel} "
+                                  f"differ from the sha256 written with it); moved it to "), warnings
+    assert warnings[0].endswith("and trying the previous one")
+    assert c.steps() == [1] and os.listdir(str(directory) + ".incomplete")
+
+
+def test_missing_checksums_fall_back_and_format_1_loads_unverified(tmp_path, monkeypatch):
+    directory = tmp_path / "ckpt"
+    c = ckpt_lib.Checkpointer(directory, keep=5)
+    save(c, 1, make_state(1))
+    save(c, 2, make_state(2))
+    # a save killed after orbax's rename, before checksums.json: not trusted
+    os.remove(directory / "2" / ckpt_lib.CHECKSUMS_FILE)
+    warnings = []
+    _, meta = c.restore_latest(jax.eval_shape(make_state), log=warnings.append)
+    assert meta["step"] == 1
+    assert len(warnings) == 1 and "checkpoint step 2 is damaged (it has no checksums.json (its " \
+        "save was interrupted" in warnings[0]
+    # a checkpoint written before checksums existed (format 1) is restored as it is
+    monkeypatch.setattr(ckpt_lib, "FORMAT", 1)
+    save(c, 3, make_state(3))
+    os.remove(directory / "3" / ckpt_lib.CHECKSUMS_FILE)
+    restored, meta = c.restore_latest(jax.eval_shape(make_state), log=pytest.fail)
+    assert meta["step"] == 3 and meta["format"] == 1
+    assert ckpt_lib.tree_equal(restored, make_state(3))

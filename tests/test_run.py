@@ -245,6 +245,25 @@ def _error(argv, capsys) -> str:
                                         "list of num_seeds=2 numbers"),
     ("--config.matmul_precision=fast", "config.matmul_precision='fast' is invalid: accepted: "),
     ("--workdr=x", "Unknown command line flag 'workdr'. did you mean: workdir"),
+    ("--config.uvd.reward_factor=-1", "config.uvd.reward_factor=-1.0 is invalid: accepted: a "
+                                      "finite number >= 0"),
+    ("--config.exploration_noise=nan", "config.exploration_noise=nan is invalid: accepted: a "
+                                       "number (nan is never a valid setting)"),
+    ("--config.exploration_noise=inf", "config.exploration_noise=inf is invalid: accepted: a "
+                                       "finite number >= 0"),
+    ("--config.actor_hidden=(0,)", "config.actor_hidden=(0,) is invalid: accepted: a tuple of "
+                                   "positive layer widths"),
+    ("--config.activation=relu7", "config.activation='relu7' is invalid: accepted: leaky_relu, "),
+    ("--config.min_replay_size=5000", "config.min_replay_size=5000 is invalid: accepted: at most "
+                                      "replay_size=2000"),
+    ("--config.devices=0,1", "config.devices='0,1' is invalid: accepted: 'all' (multi-device "
+                             "sharding is not implemented yet"),
+    # sweep values are range-checked like the field they sweep
+    ("--config.sweep.critic_lr=[8e-4,-1e-3]", "config.sweep.critic_lr[1]=-0.001 is invalid: "
+                                              "accepted: a positive number (as "
+                                              "config.critic_lr, the field it sweeps)"),
+    ("--config.sweep.exploration_noise=[0.1,nan]", "config.sweep.exploration_noise[1]=nan is "
+                                                   "invalid: accepted: a number (nan"),
 ])
 def test_validation_error(tiny, tmp_path, capsys, override, expected):
     workdir = tmp_path / "never"
@@ -256,6 +275,45 @@ def test_validation_error(tiny, tmp_path, capsys, override, expected):
 def test_env_name_error_lists_names(tiny, capsys):
     message = _error(["--config", tiny, "--config.env_name=PointMas"], capsys)
     assert "PointMass" in message and "CliffWalk" in message and "did you mean PointMass" in message
+
+
+BAD_CONFIG_FILES = {
+    "another project's": ("import ml_collections\n\ndef get_config():\n"
+                          "    return ml_collections.ConfigDict({'model': 'resnet', 'lr': 0.1})\n",
+                          "get_config returned a config that is not a vdx config (its fields: lr,"
+                          " model; it lacks "),
+    "no get_config": ("x = 1\n", "defines no get_config(); accepted: a python file whose "
+                                 "get_config(arg=None) returns a vdx config"),
+    "syntax error": ("def get_config(:\n    pass\n", "bad.py:1: SyntaxError: invalid syntax; "
+                                                     "accepted: a python file"),
+    "import error": ("import no_such_module_xyz\n", "importing {path} raised "
+                     "ModuleNotFoundError: No module named 'no_such_module_xyz' ({path}:1)"),
+    "get_config raises": ("def get_config(arg=None):\n    return undefined_name\n",
+                          "get_config() raised NameError: name 'undefined_name' is not defined "
+                          "({path}:2)"),
+    "a dict": ("def get_config(arg=None):\n    return {'a': 1}\n",
+               "get_config returned a dict, not an ml_collections.ConfigDict"),
+    "a mistyped field": ("from vdx import config as C\n\ndef get_config(arg=None):\n"
+                         "    c = C.base_config()\n    c.num_seed = 2\n    return c\n",
+                         "config.num_seed is not a vdx config field (did you mean num_seeds"),
+    "an unknown variant": ("from vdx import config as C\n\ndef get_config(arg=None):\n"
+                           "    return C.variant(C.base_config(), arg)\n",
+                           "config variant 'smok' is not known; accepted: '', 'smoke' (did you "
+                           "mean smoke?)"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CONFIG_FILES))
+def test_bad_config_file(case, tmp_path, capsys):
+    """A config file that is not a vdx config: one line naming the file and the problem."""
+    source, expected = BAD_CONFIG_FILES[case]
+    path = tmp_path / "bad.py"
+    path.write_text(source)
+    spec = str(path) + (":smok" if case == "an unknown variant" else "")
+    message = _error(["--config", spec, "--workdir", str(tmp_path / "never")], capsys)
+    assert message.startswith(f"--config={spec}: "), message
+    assert expected.format(path=path) in message, message
+    assert not (tmp_path / "never").exists()
 
 
 def test_missing_config_file_and_variant(tiny, capsys):
@@ -292,3 +350,174 @@ def test_resume_without_config_uses_stored_one(full_run, capsys):
     assert "finished: 100 train steps" in capsys.readouterr().out
     assert log_lib.read_metrics(workdir) == before
     assert ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints")).latest_step() == 100
+
+
+# ------------------------------------------------------------------------------ the workdir
+def _copy_run(workdir, target) -> str:
+    import shutil
+    shutil.copytree(workdir, target, ignore=shutil.ignore_patterns(log_lib.LOCK_FILE))
+    return str(target)
+
+
+HOLD_LOCK = textwrap.dedent("""
+    import sys, time
+    from vdx.logging import WorkdirLock
+    WorkdirLock(sys.argv[1]).acquire()
+    print("locked", flush=True)
+    time.sleep(120)
+    """)
+
+
+def test_second_process_on_workdir_is_refused(full_run, tiny, tmp_path, capsys):
+    """A workdir in use by a live process is refused (one line naming it) and left untouched;
+    once that process is killed (-9), its stale lock is taken over with a message."""
+    import signal
+    import subprocess
+    import sys
+
+    from conftest import cli_env
+    _, full_dir = full_run
+    workdir = _copy_run(full_dir, tmp_path / "busy")
+    holder = subprocess.Popen([sys.executable, "-c", HOLD_LOCK, workdir], stdout=subprocess.PIPE,
+                              text=True, env=cli_env())
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        before = open(os.path.join(workdir, "metrics.jsonl"), "rb").read()
+        message = _error(["--config", tiny, "--workdir", workdir], capsys)
+        assert message.startswith(f"workdir {workdir} is in use by process {holder.pid} on "), message
+        assert f": -c {workdir}); wait for it to finish, stop it, or choose another --workdir" \
+            in message  # the holder's command line
+        assert open(os.path.join(workdir, "metrics.jsonl"), "rb").read() == before
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait(timeout=30)
+    # the killed process's lock file is still there, naming it: taken over
+    assert str(holder.pid) in open(os.path.join(workdir, log_lib.LOCK_FILE)).read()
+    assert cli.main(["--workdir", workdir], progress=False) == loop.EXIT_OK
+    out, err = capsys.readouterr()
+    assert f"taking over the lock of process {holder.pid} on " in err, err
+    assert "vdx.run: finished: 100 train steps" in out
+    assert open(os.path.join(workdir, log_lib.LOCK_FILE)).read() == ""  # released
+
+
+def _mount_tmpfs(path, options: str) -> None:
+    """A small or read-only file system of its own at `path` (skips where mounting is not
+    permitted)."""
+    import subprocess
+    path.mkdir(parents=True, exist_ok=True)
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {proc.stderr.strip()}")
+
+
+@pytest.fixture
+def mounts():
+    import subprocess
+    mounted = []
+    yield mounted
+    for path in mounted:
+        subprocess.run(["umount", "-l", str(path)], capture_output=True)
+
+
+def test_unwritable_workdir_is_one_line(tiny, tmp_path, capsys):
+    (tmp_path / "a_file").write_text("")
+    workdir = tmp_path / "a_file" / "run"
+    message = _error(["--config", tiny, "--workdir", str(workdir)], capsys)
+    assert message.startswith(f"workdir {workdir} cannot be created (Not a directory"), message
+    assert message.endswith("accepted: a directory this user can write, on a disk with free "
+                            "space (--workdir DIR)")
+
+
+def test_read_only_workdir_is_one_line(tiny, tmp_path, capsys, mounts):
+    _mount_tmpfs(tmp_path / "ro", "ro,size=1m")
+    mounts.append(tmp_path / "ro")
+    workdir = tmp_path / "ro" / "run"
+    message = _error(["--config", tiny, "--workdir", str(workdir)], capsys)
+    assert message.startswith(f"workdir {workdir} is not writable (Read-only file system"), message
+
+
+def test_full_disk_before_training_is_one_line(tiny, tmp_path, capsys):
+    """The first write into the workdir fails with ENOSPC (its lock file is /dev/full): exit 2,
+    one line, nothing trained."""
+    workdir = tmp_path / "full"
+    workdir.mkdir()
+    os.symlink("/dev/full", workdir / log_lib.LOCK_FILE)
+    message = _error(["--config", tiny, "--workdir", str(workdir)], capsys)
+    assert message.startswith(f"the disk of workdir {workdir} is full (No space left on device"), \
+        message
+    assert not (workdir / "config.json").exists()
+
+
+def test_disk_too_small_for_a_checkpoint(tiny, tmp_path, capsys, mounts):
+    _mount_tmpfs(tmp_path / "small", "size=4m")
+    mounts.append(tmp_path / "small")
+    workdir = tmp_path / "small" / "run"
+    message = _error(["--config", tiny, "--workdir", str(workdir),
+                      "--config.replay_size=200000"], capsys)
+    assert message.startswith(f"the disk of workdir {workdir} has "), message
+    assert "free, but a checkpoint of this run takes about " in message
+    assert "config.num_seeds=2 x config.replay_size=200000 transitions" in message
+
+
+def test_full_disk_mid_run_says_what_was_saved(full_run, tiny, tmp_path, capsys, monkeypatch,
+                                                mounts):
+    """The disk fills up before the checkpoint of step 75: one line saying what is saved and how
+    to resume (exit 4); after freeing space the same command resumes, and the metrics equal the
+    uninterrupted run's."""
+    _, full_dir = full_run
+    disk = tmp_path / "disk"
+    _mount_tmpfs(disk, "size=24m")
+    mounts.append(disk)
+    workdir = str(disk / "run")
+    argv = ["--config", tiny, "--workdir", workdir]
+
+    from vdx import train
+    original = train.Trainer.sweep_chunk
+    calls = {"n": 0}
+
+    def filling(self, num_steps):
+        fn = original(self, num_steps)
+
+        def chunk(state):
+            calls["n"] += 1
+            if calls["n"] == 3:  # leaves room for a metrics line, not for a checkpoint
+                st = os.statvfs(disk)
+                with open(disk / "filler", "wb") as f:
+                    f.write(b"\0" * (st.f_bavail * st.f_frsize - 16 * 1024))
+            return fn(state)
+        return chunk
+
+    monkeypatch.setattr(train.Trainer, "sweep_chunk", filling)
+    assert cli.main(argv, progress=False) == loop.EXIT_IO
+    monkeypatch.undo()
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err  # no orbax / tensorstore tracebacks
+    assert lines[0] == (
+        f"vdx.run: error: the disk of workdir {workdir} is full (No space left on device) while "
+        f"saving the checkpoint of step 75; saved: the latest complete checkpoint is step 50 "
+        f"(metrics.jsonl up to step 75); free some space and re-run the same command to resume "
+        f"from step 50 (--workdir {workdir})")
+    os.remove(disk / "filler")
+    assert cli.main(argv, progress=False) == loop.EXIT_OK
+    assert _strip_timing(log_lib.read_metrics(workdir)) == _strip_timing(
+        log_lib.read_metrics(full_dir))
+
+
+def test_damaged_checkpoint_resumes_from_previous(full_run, tmp_path, capsys):
+    """Bytes flipped (same size) in the newest checkpoint of a finished run: the runner says so,
+    restores the previous one and trains the rest again, to the same metrics."""
+    from test_checkpoint import _flip_byte, _largest_file
+    _, full_dir = full_run
+    workdir = _copy_run(full_dir, tmp_path / "damaged")
+    damaged = _largest_file(os.path.join(workdir, "checkpoints", "100", "learner"))
+    _flip_byte(damaged)
+    assert cli.main(["--workdir", workdir], progress=False) == loop.EXIT_OK
+    out, err = capsys.readouterr()
+    rel = os.path.relpath(damaged, os.path.join(workdir, "checkpoints", "100"))
+    assert (f"warning: checkpoint step 100 is damaged (the bytes of {rel} differ from the sha256 "
+            f"written with it)") in err, err
+    assert "resuming from the checkpoint of step 75" in out
+    assert _strip_timing(log_lib.read_metrics(workdir)) == _strip_timing(
+        log_lib.read_metrics(full_dir))

@@ -11,10 +11,14 @@ All orbax calls of vdx live in this module. Layout of `<workdir>/checkpoints/<st
               belong to this checkpoint), the config (dict) and which leaves are PRNG keys
 
 Writes are atomic: orbax writes a step into `<step>.orbax-checkpoint-tmp-*` and renames it when
-complete, so a kill during a save leaves a tmp directory that is never read. A step directory
-that is nevertheless unreadable (a partially copied or damaged one) is moved to
-`<workdir>/checkpoints.incomplete/` and the previous step is restored instead. The last
-`keep` checkpoints are kept.
+complete, so a kill during a save leaves a tmp directory that is never read. Once the step is
+complete, `<step>/checksums.json` (sha256 and size of every file of the step) is written next to
+it (atomically); a restore verifies the files it reads against it first. A step directory that
+is unreadable, damaged (a file whose bytes differ from its checksum, even at the same size) or
+without its checksums although its meta says it has them (a save killed between the two) is
+moved to `<workdir>/checkpoints.incomplete/` with a warning, and the previous step is restored
+instead. Checkpoints of format 1 (before checksums) are restored unverified. The last `keep`
+checkpoints are kept.
 
 A checkpoint is only restored into a run of the same config: every field must match except
 `RESUMABLE_FIELDS` (fields that change how long the run goes, how often it measures or saves,
@@ -23,9 +27,14 @@ and where it reports, never what is trained).
 
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
+import hashlib
 import json
 import os
 import shutil
+import sys
+import threading
 import time
 import warnings
 from typing import Any
@@ -35,8 +44,9 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-FORMAT = 1
+FORMAT = 2  # 2: checksums.json beside every step (1: none)
 REPLAY_PREFIX = "buffer"  # TrainState field stored in the `replay` item
+CHECKSUMS_FILE = "checksums.json"
 
 # Config fields that may differ between a checkpoint and the run that resumes it. The metric
 # stream of the steps both runs share is bit-identical when only num_train_steps,
@@ -48,6 +58,75 @@ RESUMABLE_FIELDS = ("num_train_steps", "eval_every", "eval_episodes", "checkpoin
 
 class CheckpointMismatch(ValueError):
     """A checkpoint written by a different config (message lists the differing fields)."""
+
+
+class CheckpointDamaged(ValueError):
+    """A checkpoint whose files differ from the checksums written with it (or lack them)."""
+
+
+# ------------------------------------------------------------------------------ checksums
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(8 << 20), b""):
+            h.update(block)  # releases the GIL: files hash in parallel threads
+    return h.hexdigest()
+
+
+def _files(step_dir: str) -> list[str]:
+    out = []
+    for root, _, names in os.walk(step_dir):
+        for name in names:
+            rel = os.path.relpath(os.path.join(root, name), step_dir)
+            if rel != CHECKSUMS_FILE:
+                out.append(rel)
+    return sorted(out)
+
+
+def _hash_all(step_dir: str, rels: list[str]) -> dict[str, str]:
+    with concurrent.futures.ThreadPoolExecutor(max_workers=min(8, os.cpu_count() or 1)) as pool:
+        digests = pool.map(lambda r: _sha256(os.path.join(step_dir, r)), rels)
+        return dict(zip(rels, digests))
+
+
+def write_checksums(step_dir: str) -> None:
+    """`<step_dir>/checksums.json`: {"algorithm": "sha256", "files": {path: [size, sha256]}}."""
+    rels = _files(step_dir)
+    digests = _hash_all(step_dir, rels)
+    files = {r: [os.path.getsize(os.path.join(step_dir, r)), digests[r]] for r in rels}
+    tmp = os.path.join(step_dir, CHECKSUMS_FILE + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump({"algorithm": "sha256", "files": files}, f, indent=0, sort_keys=True)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, os.path.join(step_dir, CHECKSUMS_FILE))
+
+
+def verify_checksums(step_dir: str, skip: tuple[str, ...] = ()) -> bool:
+    """Checks every file of `step_dir` listed in its checksums.json (except those under a
+    `skip` folder) against its size and sha256; CheckpointDamaged naming the first that differs.
+    False when the step has no checksums.json (nothing verified)."""
+    path = os.path.join(step_dir, CHECKSUMS_FILE)
+    if not os.path.exists(path):
+        return False
+    try:
+        with open(path) as f:
+            files = json.load(f)["files"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise CheckpointDamaged(f"its {CHECKSUMS_FILE} is unreadable ({e})") from None
+    rels = [r for r in files if not any(r.startswith(s.rstrip("/") + "/") for s in skip)]
+    for r in rels:
+        full = os.path.join(step_dir, r)
+        if not os.path.isfile(full):
+            raise CheckpointDamaged(f"{r} is missing")
+        if os.path.getsize(full) != files[r][0]:
+            raise CheckpointDamaged(f"{r} has {os.path.getsize(full)} bytes, {files[r][0]} were "
+                                    f"written")
+    digests = _hash_all(step_dir, rels)
+    for r in rels:
+        if digests[r] != files[r][1]:
+            raise CheckpointDamaged(f"the bytes of {r} differ from the sha256 written with it")
+    return True
 
 
 # ------------------------------------------------------------------------------ config helpers
@@ -168,6 +247,70 @@ def _join(abstract_state, learner: dict, replay: dict | None, key_impls: dict):
 
 
 # ------------------------------------------------------------------------------ the manager
+class _quiet:
+    """Silences warnings and orbax's absl-logged errors (its worker threads log every failed
+    write, e.g. each file of a save on a full disk); the exception itself still propagates."""
+
+    def __enter__(self):
+        import logging
+        self._warnings = warnings.catch_warnings()
+        self._warnings.__enter__()
+        warnings.simplefilter("ignore")
+        self._logger = logging.getLogger("absl")
+        self._level = self._logger.level
+        self._logger.setLevel(logging.CRITICAL)
+
+    def __exit__(self, *exc):
+        self._logger.setLevel(self._level)
+        self._warnings.__exit__(*exc)
+        return False
+
+
+@contextlib.contextmanager
+def _stderr_held():
+    """Holds back what is written to file descriptor 2 (also by C++ threads) inside the block:
+    written out after a block that succeeds, dropped after one that raises (a save on a full
+    disk: tensorstore's threads print a traceback for each file; the caller prints one line)."""
+    try:
+        sys.stderr.flush()
+        r, w = os.pipe()
+        saved = os.dup(2)
+        os.dup2(w, 2)
+        os.close(w)
+    except OSError:
+        yield
+        return
+    chunks: list[bytes] = []
+
+    def drain():
+        for block in iter(lambda: os.read(r, 1 << 16), b""):
+            chunks.append(block)
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    unraisable, held = sys.unraisablehook, []
+    sys.unraisablehook = held.append  # ("Event loop is closed" of callbacks after a failure)
+    ok = False
+    try:
+        yield
+        ok = True
+    finally:
+        sys.unraisablehook = unraisable
+        if ok:
+            for args in held:
+                unraisable(args)
+        try:
+            sys.stderr.flush()
+        except (OSError, ValueError):
+            pass
+        os.dup2(saved, 2)
+        os.close(saved)
+        reader.join(timeout=5)
+        os.close(r)
+        if ok and chunks:
+            os.write(2, b"".join(chunks))
+
+
 def _ocp():
     import orbax.checkpoint as ocp  # imported lazily: orbax is slow to import
     return ocp
@@ -186,8 +329,7 @@ class Checkpointer:
                                                enable_async_checkpointing=False,
                                                cleanup_tmp_directories=not read_only,
                                                read_only=read_only)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+        with _quiet():
             self._manager = ocp.CheckpointManager(self.directory, options=options,
                                                   item_names=("learner", "replay", "meta"))
 
@@ -215,16 +357,19 @@ class Checkpointer:
         args = ocp.args.Composite(learner=ocp.args.StandardSave(learner),
                                   replay=ocp.args.StandardSave(replay),
                                   meta=ocp.args.JsonSave(meta))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            self._manager.save(int(step), args=args, force=True)
-            self._manager.wait_until_finished()
+        try:
+            with _quiet(), _stderr_held():
+                self._manager.save(int(step), args=args, force=True)
+                self._manager.wait_until_finished()
+        except BaseException:
+            self._failed = True
+            raise
+        write_checksums(os.path.join(self.directory, str(int(step))))
 
     # ------------------------------------------------------------------ restore
     def restore_meta(self, step: int) -> dict:
         ocp = _ocp()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+        with _quiet():
             return dict(self._manager.restore(
                 step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta)
 
@@ -238,8 +383,7 @@ class Checkpointer:
                  "meta": ocp.args.JsonRestore()}
         if replay:
             items["replay"] = ocp.args.StandardRestore(_abstract(replay_tree, sharding))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+        with _quiet():
             out = self._manager.restore(step, args=ocp.args.Composite(**items))
         meta = dict(out.meta)
         if meta.get("step") != step:
@@ -257,7 +401,12 @@ class Checkpointer:
         (skipped, not moved, when read-only)."""
         for step in reversed(self.steps()):
             try:
+                step_dir = os.path.join(self.directory, str(step))
+                verified = verify_checksums(step_dir, skip=() if replay else ("replay",))
                 meta = self.restore_meta(step)
+                if not verified and meta.get("format", 1) >= 2:
+                    raise CheckpointDamaged(f"it has no {CHECKSUMS_FILE} (its save was "
+                                            f"interrupted before they were written)")
             except Exception as e:  # noqa: BLE001 - any failure means an unusable checkpoint
                 self._quarantine(step, e, log)
                 continue
@@ -272,20 +421,25 @@ class Checkpointer:
 
     def _quarantine(self, step: int, error: Exception, log) -> None:
         source = os.path.join(self.directory, str(step))
+        what = "is damaged" if isinstance(error, CheckpointDamaged) else "is unreadable"
+        why = str(error).splitlines()[0][:200] if str(error) else ""
+        why = why if isinstance(error, CheckpointDamaged) else f"{type(error).__name__}: {why}"
         if self.read_only:
-            log(f"warning: checkpoint step {step} is unreadable ({type(error).__name__}); "
-                f"trying the previous one")
+            log(f"warning: checkpoint step {step} {what} ({why}); trying the previous one")
             return
         target_dir = self.directory.rstrip("/") + ".incomplete"
         os.makedirs(target_dir, exist_ok=True)
         target = os.path.join(target_dir, f"{step}-{int(time.time())}")
         shutil.move(source, target)
-        log(f"warning: checkpoint step {step} is unreadable ({type(error).__name__}: "
-            f"{str(error).splitlines()[0][:200] if str(error) else ''}); moved it to {target} "
-            f"and trying the previous one")
+        log(f"warning: checkpoint step {step} {what} ({why}); moved it to {target} and trying "
+            f"the previous one")
         self._manager.reload()
 
     def close(self) -> None:
+        if getattr(self, "_failed", False):  # after a failed save: its threads' noise
+            with _quiet(), _stderr_held():
+                self._manager.close()
+            return
         self._manager.close()
 
 

@@ -4,6 +4,8 @@ field, its value and what is accepted (the command line prints it and exits with
 
 from __future__ import annotations
 
+import shutil
+
 import jax
 import numpy as np
 
@@ -106,3 +108,20 @@ def check_memory(abstract_state, config, device=None) -> str:
             f"about {fmt_bytes(need)} of device memory ({summary}), but {where}; accepted: a "
             f"smaller replay_size or num_seeds")
     return f"memory: {summary}; {where}"
+
+
+def check_disk(workdir: str, abstract_state, config, warn=None) -> None:
+    """RunError when the workdir's disk cannot hold one checkpoint (about the bytes of the
+    seed-stacked TrainState); a warning (`warn`) when it cannot hold `keep_checkpoints` + 1."""
+    need = nbytes(abstract_state)
+    free = shutil.disk_usage(workdir).free
+    what = (f"a checkpoint of this run takes about {fmt_bytes(need)} (config.num_seeds="
+            f"{config.num_seeds} x config.replay_size={config.replay_size} transitions)")
+    if free < need + (16 << 20):
+        raise RunError(f"the disk of workdir {workdir} has {fmt_bytes(free)} free, but {what}; "
+                       f"accepted: a workdir on a disk with room for a checkpoint, or a smaller "
+                       f"replay_size or num_seeds")
+    keep = config.keep_checkpoints + 1
+    if warn is not None and free < keep * need:
+        warn(f"warning: the disk of workdir {workdir} has {fmt_bytes(free)} free; {what}, and "
+             f"keep_checkpoints={config.keep_checkpoints} needs room for {keep} while saving")

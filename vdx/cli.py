@@ -43,11 +43,13 @@ between runs.
 from __future__ import annotations
 
 import ast
+import copy
 import datetime
-import importlib.util
+import inspect
 import os
 import re
 import sys
+import types
 
 import ml_collections
 
@@ -60,20 +62,109 @@ FREE_FORM = ("sweep", "env_kwargs")  # config mappings that accept new keys on t
 USAGE = __doc__
 
 
-def _load_config_module(spec: str):
-    """get_config(arg) of `FILE[:ARG]` (used to explain parse errors)."""
+CONFIG_ACCEPTED = ("accepted: a python file whose get_config(arg=None) returns a vdx config "
+                   "(vdx.config.base_config() with changes), e.g. experiments/pointmass_uvd.py")
+
+
+def _where(error: BaseException, path: str) -> str:
+    """' (FILE:LINE)' of the innermost traceback frame inside `path`, or ''."""
+    tb, line = error.__traceback__, None
+    while tb is not None:
+        if os.path.abspath(tb.tb_frame.f_code.co_filename) == os.path.abspath(path):
+            line = tb.tb_lineno
+        tb = tb.tb_next
+    return f" ({path}:{line})" if line else ""
+
+
+def load_config_file(spec: str) -> ml_collections.ConfigDict:
+    """The config of `FILE[:ARG]`: `get_config(ARG)` of the python file FILE (`get_config()`
+    without ARG). Every way this can fail is one RunError line naming the file and the problem:
+    no such file, a syntax error, an exception while importing it or in get_config, no
+    get_config, or a result that is not a vdx config (missing or unknown fields)."""
     path, _, arg = spec.partition(":")
-    module_spec = importlib.util.spec_from_file_location("_vdx_config_file", path)
-    module = importlib.util.module_from_spec(module_spec)
-    module_spec.loader.exec_module(module)
-    return module.get_config(arg) if arg else _call_get_config(module)
-
-
-def _call_get_config(module):
+    if not os.path.isfile(path):
+        raise checks.RunError(f"--config={spec!r}: no such config file {path!r}; "
+                              f"{CONFIG_ACCEPTED}:smoke")
     try:
-        return module.get_config()
-    except TypeError:
-        return module.get_config(None)
+        with open(path, encoding="utf-8") as f:
+            source = f.read()
+    except (OSError, UnicodeDecodeError) as e:
+        raise checks.RunError(f"--config={spec}: cannot read {path}: {e}") from None
+    try:
+        code = compile(source, path, "exec")
+    except SyntaxError as e:
+        raise checks.RunError(f"--config={spec}: {path}:{e.lineno}: SyntaxError: {e.msg}; "
+                              f"{CONFIG_ACCEPTED}") from None
+    module = types.ModuleType("_vdx_config_file")
+    module.__file__ = os.path.abspath(path)
+    try:
+        exec(code, module.__dict__)  # noqa: S102 - the user's own config file
+    except Exception as e:  # noqa: BLE001 - reported as one line
+        raise checks.RunError(f"--config={spec}: importing {path} raised {type(e).__name__}: "
+                              f"{_first_line(e)}{_where(e, path)}") from None
+    get_config = module.__dict__.get("get_config")
+    if not callable(get_config):
+        raise checks.RunError(f"--config={spec}: {path} defines no get_config(); "
+                              f"{CONFIG_ACCEPTED}")
+    try:
+        if arg:
+            config = get_config(arg)
+        else:
+            try:
+                inspect.signature(get_config).bind()
+                config = get_config()
+            except TypeError:
+                config = get_config(None)
+    except config_lib.ConfigError as e:
+        raise checks.RunError(f"--config={spec}: {_first_line(e)}") from None
+    except Exception as e:  # noqa: BLE001
+        call = f"get_config({arg!r})" if arg else "get_config()"
+        raise checks.RunError(f"--config={spec}: {call} raised {type(e).__name__}: "
+                              f"{_first_line(e)}{_where(e, path)}") from None
+    if not isinstance(config, ml_collections.ConfigDict):
+        raise checks.RunError(f"--config={spec}: get_config returned a {type(config).__name__}, "
+                              f"not an ml_collections.ConfigDict; {CONFIG_ACCEPTED}")
+    _check_schema(config, spec)
+    return config
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return text[0] if text else type(e).__name__
+
+
+def _check_schema(config: ml_collections.ConfigDict, spec: str) -> None:
+    """RunError unless `config` has exactly vdx's fields (the free-form mappings aside)."""
+    base = config_lib.base_config()
+    missing, unknown = [], []
+
+    def walk(ours, theirs, prefix):
+        for k in ours.keys():
+            if k not in theirs:
+                missing.append(prefix + k)
+            elif (isinstance(ours[k], ml_collections.ConfigDict) and k not in FREE_FORM
+                  and isinstance(theirs[k], ml_collections.ConfigDict)):
+                walk(ours[k], theirs[k], prefix + k + ".")
+        for k in theirs.keys():
+            if k not in ours:
+                unknown.append(prefix + k)
+
+    walk(base, config, "")
+    if not missing and not unknown:
+        return
+    if len(missing) > len(base) // 2:  # most of vdx's fields are absent: another project's
+        shown = ", ".join(sorted(config.keys())[:6])
+        raise checks.RunError(f"--config={spec}: get_config returned a config that is not a vdx "
+                              f"config (its fields: {shown}; it lacks {', '.join(missing[:3])} and "
+                              f"{len(missing) - 3} more); {CONFIG_ACCEPTED}")
+    if unknown:
+        valid = [p for p, _ in config_lib._leaves(base)] + list(base.keys())
+        raise checks.RunError(f"--config={spec}: config.{unknown[0]} is not a vdx config field"
+                              f"{config_lib.nearest(unknown[0], valid)}; accepted: the fields "
+                              f"of vdx.config.base_config()")
+    raise checks.RunError(f"--config={spec}: the config lacks config.{', config.'.join(missing[:4])}"
+                          f"{' and more' if len(missing) > 4 else ''}; accepted: a config built "
+                          f"from vdx.config.base_config()")
 
 
 def _unknown_field(config: ml_collections.ConfigDict, path: str) -> str | None:
@@ -109,7 +200,7 @@ def parse_args(argv: list[str]) -> tuple[ml_collections.ConfigDict, str, str]:
 
     argv = list(argv)
     free_form, rest, i = [], [], 0
-    config_spec = None
+    config_spec, workdir_arg = None, None
     while i < len(argv):
         a = argv[i]
         m = _FREE_FORM_RE.match(a)
@@ -120,54 +211,57 @@ def parse_args(argv: list[str]) -> tuple[ml_collections.ConfigDict, str, str]:
                     raise checks.RunError(f"{a} needs a value")
                 value, i = argv[i + 1], i + 1
             free_form.append((m.group(1), m.group(2), value))
+        elif a == "--config":
+            if i + 1 >= len(argv):
+                raise checks.RunError("--config needs a value: a config file FILE[:ARG]")
+            config_spec, i = argv[i + 1], i + 1
+        elif a.startswith("--config="):
+            config_spec = a[len("--config="):]
         else:
-            if a == "--config" and i + 1 < len(argv):
-                config_spec = argv[i + 1]
-            elif a.startswith("--config="):
-                config_spec = a[len("--config="):]
+            if a == "--workdir" and i + 1 < len(argv):
+                workdir_arg = argv[i + 1]
+            elif a.startswith("--workdir="):
+                workdir_arg = a[len("--workdir="):]
             rest.append(a)
         i += 1
 
+    if config_spec is not None:
+        config = load_config_file(config_spec)
+        source = config_spec
+    elif workdir_arg and os.path.isfile(os.path.join(workdir_arg, log_lib.CONFIG_FILE)):
+        source = os.path.join(workdir_arg, log_lib.CONFIG_FILE)
+        try:
+            config = log_lib.read_config(workdir_arg)
+        except (OSError, ValueError) as e:
+            raise checks.RunError(f"{source} cannot be read ({_first_line(e)}); pass --config "
+                                  f"FILE[:ARG] of the run") from None
+    else:
+        raise checks.RunError("--config is required (a config file FILE[:ARG]), unless --workdir "
+                              "names a run directory to resume")
+    base = copy.deepcopy(config)  # before the overrides: explains their errors
+
     fv = flags.FlagValues()
-    config_flags.DEFINE_config_file("config", None, "experiment config file FILE[:ARG]",
-                                    flag_values=fv, lock_config=True)
     flags.DEFINE_string("workdir", None, "run directory (resumes if it holds a checkpoint)",
                         flag_values=fv)
-    if config_spec is not None:
-        path = config_spec.partition(":")[0]
-        if not os.path.isfile(path):
-            raise checks.RunError(f"--config={config_spec!r}: no such config file {path!r}; accepted: "
-                           f"a python file with get_config(arg), e.g. experiments/<name>.py:smoke")
-    saved_argv = sys.argv
-    # config_flags also scans sys.argv for `--config.<field>` overrides: show it only `rest`.
-    sys.argv = ["vdx.run"] + rest
     try:
+        # defines one flag per `--config.<field>` override (unknown fields fail here)
+        config_flags.DEFINE_config_dict("config", config, "the experiment config",
+                                        flag_values=fv, lock_config=True,
+                                        sys_argv=["vdx.run"] + rest)
         positional = fv(["vdx.run"] + rest)
     except flags.UnrecognizedFlagError as e:
         raise checks.RunError(str(e).splitlines()[0].replace("Did you mean", "did you mean")) from None
     except flags.IllegalFlagValueError as e:
-        raise checks.RunError(_explain_bad_value(str(e), config_spec)) from None
+        raise checks.RunError(_explain_bad_value(str(e), base)) from None
     except (AttributeError, KeyError) as e:
-        raise checks.RunError(_explain_unknown(e, rest, config_spec)) from None
+        raise checks.RunError(_explain_unknown(e, rest, base)) from None
     except flags.Error as e:
         raise checks.RunError(str(e).splitlines()[0]) from None
-    finally:
-        sys.argv = saved_argv
     if len(positional) > 1:
         raise checks.RunError(f"unexpected argument(s) {' '.join(positional[1:])}; see --help")
 
     workdir = fv.workdir
-    if fv.config is None:
-        if workdir and os.path.isfile(os.path.join(workdir, log_lib.CONFIG_FILE)):
-            config = log_lib.read_config(workdir)
-            config.lock()
-            source = os.path.join(workdir, log_lib.CONFIG_FILE)
-        else:
-            raise checks.RunError("--config is required (a config file FILE[:ARG]), unless --workdir "
-                           "names a run directory to resume")
-    else:
-        config = fv.config
-        source = config_spec
+    config = fv.config
     for group, name, raw in free_form:
         _set_free_form(config, group, name, raw)
     if not workdir:
@@ -186,9 +280,9 @@ def _set_free_form(config, group: str, name: str, raw: str) -> None:
     try:
         value = ast.literal_eval(raw)
     except (ValueError, SyntaxError):
-        if group == "sweep" and "," in raw:
+        if group == "sweep":  # e.g. 1e-4,3e-4 or [0.1,nan] (nan/inf: refused by validate)
             try:
-                value = [float(v) for v in raw.split(",") if v.strip()]
+                value = [float(v) for v in raw.strip().strip("[]()").split(",") if v.strip()]
             except ValueError:
                 value = raw
         else:
@@ -205,43 +299,26 @@ def _set_free_form(config, group: str, name: str, raw: str) -> None:
         config[group][name] = value
 
 
-def _explain_bad_value(message: str, config_spec: str | None) -> str:
-    if message.startswith("flag --config=") or message.startswith("flag --config "):
-        # the config file itself failed (get_config raised): its last traceback line says why
-        lines = [line.strip() for line in message.splitlines() if line.strip()]
-        last = lines[-1] if lines else message
-        for prefix in ("vdx.config.ConfigError: ", "ConfigError: "):
-            if last.startswith(prefix):
-                return f"--config={config_spec}: {last[len(prefix):]}"
-        return f"--config={config_spec}: get_config failed: {last}"
+def _explain_bad_value(message: str, base) -> str:
     # absl: "flag --config.num_seeds=abc: invalid literal for int() with base 10: 'abc'"
     m = re.match(r"flag --config\.([\w.]+)=(.*?): (.*)", message)
     if not m:
         return message.splitlines()[0]
     field, value, why = m.groups()
     accepted = "a value of the field's type"
-    if config_spec:
-        try:
-            accepted = f"a value of type {_field_type(_load_config_module(config_spec), field)}"
-        except Exception:  # noqa: BLE001 - only improves the message
-            pass
+    try:
+        accepted = f"a value of type {_field_type(base, field)}"
+    except Exception:  # noqa: BLE001 - only improves the message
+        pass
     return f"config.{field}={value!r} is invalid: accepted: {accepted} ({why.splitlines()[0]})"
 
 
-def _explain_unknown(error: Exception, rest: list[str], config_spec: str | None) -> str:
-    paths = []
-    for i, a in enumerate(rest):
-        if a.startswith("--config."):
-            paths.append(a[len("--config."):].split("=", 1)[0])
-    if config_spec:
-        try:
-            base = _load_config_module(config_spec)
-            for path in paths:
-                message = _unknown_field(base, path)
-                if message:
-                    return message
-        except Exception:  # noqa: BLE001
-            pass
+def _explain_unknown(error: Exception, rest: list[str], base) -> str:
+    paths = [a[len("--config."):].split("=", 1)[0] for a in rest if a.startswith("--config.")]
+    for path in paths:
+        message = _unknown_field(base, path)
+        if message:
+            return message
     text = str(error).strip("'\"").replace("\\n", " ").splitlines()
     return f"unknown config field: {text[0] if text else error!r}"
 

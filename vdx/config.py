@@ -9,6 +9,7 @@ exists.
 from __future__ import annotations
 
 import difflib
+import math
 
 import ml_collections
 
@@ -114,6 +115,90 @@ def _fail(field: str, value, accepted: str):
     raise ConfigError(f"config.{field}={value!r} is invalid: {accepted}")
 
 
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+# Ranges of number fields not checked elsewhere in `validate` (field -> (test, accepted)).
+RANGES = {
+    "uvd.reward_factor": (lambda v: 0 <= v < math.inf, "a finite number >= 0"),
+    "exploration_noise": (lambda v: 0 <= v < math.inf, "a finite number >= 0"),
+    "target_noise": (lambda v: 0 <= v < math.inf, "a finite number >= 0"),
+    "target_noise_clip": (lambda v: 0 <= v < math.inf, "a finite number >= 0"),
+    "critic_output_scale": (lambda v: 0 < v < math.inf, "a finite positive number"),
+    "uvd.flow_weight_decay": (lambda v: 0 <= v < math.inf, "a finite number >= 0"),
+    "actor_lr": (lambda v: 0 < v < math.inf, "a finite positive number"),
+    "critic_lr": (lambda v: 0 < v < math.inf, "a finite positive number"),
+    "uvd.flow_lr": (lambda v: 0 < v < math.inf, "a finite positive number"),
+    "seed": (lambda v: isinstance(v, int) and 0 <= v < 2**30, "an integer in [0, 2**30)"),
+}
+
+
+def _get(c, path: str):
+    for part in path.split("."):
+        c = c[part]
+    return c
+
+
+def _leaves(c, prefix=""):
+    for k, v in c.items():
+        if isinstance(v, (ml_collections.ConfigDict, dict)):
+            yield from _leaves(v, f"{prefix}{k}.")
+        else:
+            yield f"{prefix}{k}", v
+
+
+def _validate_runner(c: ml_collections.ConfigDict) -> None:
+    """No NaN anywhere; the `RANGES`; layer widths; activations; devices; and every sweep value
+    within the range of the field it sweeps (checked by validating the config with that value)."""
+    for path, value in _leaves(c):
+        if path.startswith("sweep."):
+            continue  # per value, below
+        values = value if isinstance(value, (list, tuple)) else (value,)
+        if any(isinstance(v, float) and math.isnan(v) for v in values):
+            _fail(path, value, "accepted: a number (nan is never a valid setting)")
+        if path.endswith("_hidden") and not (
+                isinstance(value, (list, tuple))
+                and all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in value)):
+            _fail(path, value, "accepted: a tuple of positive layer widths, e.g. (400, 400)")
+    for path, (test, accepted) in RANGES.items():
+        value = _get(c, path)
+        if not _number(value) or not test(value):
+            _fail(path, value, f"accepted: {accepted}")
+    from vdx.networks import ACTIVATIONS
+    if c.activation not in ACTIVATIONS:
+        _fail("activation", c.activation,
+              f"accepted: {', '.join(ACTIVATIONS)}{nearest(str(c.activation), ACTIVATIONS)}")
+    if c.min_replay_size > c.replay_size:
+        _fail("min_replay_size", c.min_replay_size,
+              f"accepted: at most replay_size={c.replay_size} (training starts once the buffer "
+              f"holds this many transitions)")
+    if c.devices != "all":
+        _fail("devices", c.devices, "accepted: 'all' (multi-device sharding is not implemented "
+                                    "yet: a run uses one device)")
+    if not c.sweep:
+        return
+    from vdx.train import hyperparameter_fields
+    fields = hyperparameter_fields(c.learner)
+    for name, values in c.sweep.items():
+        for i, v in enumerate(values):
+            if not _number(v):
+                _fail(f"sweep.{name}", list(values), "accepted: a list of numbers, one per seed")
+            single = ml_collections.ConfigDict(c.to_dict())
+            single.sweep = ml_collections.ConfigDict()
+            node, leaf = single, fields[name].split(".")
+            for part in leaf[:-1]:
+                node = node[part]
+            old = node[leaf[-1]]
+            node[leaf[-1]] = int(v) if isinstance(old, int) and float(v).is_integer() else v
+            try:
+                validate(single)
+            except ConfigError as e:
+                why = str(e).split(" is invalid: ", 1)[-1]
+                raise ConfigError(f"config.sweep.{name}[{i}]={v!r} is invalid: {why} (as "
+                                  f"config.{fields[name]}, the field it sweeps)") from None
+
+
 def validate(c: ml_collections.ConfigDict) -> None:
     """Checks every field that can be checked without compiling; raises ConfigError."""
     from vdx.agents import LEARNERS  # the registry (imported here: agents import this module)
@@ -170,6 +255,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
                                            f"{', '.join(sweepable)}{nearest(name, sweepable)}")
         if len(values) != c.num_seeds:
             _fail(f"sweep.{name}", values, f"accepted: a list of num_seeds={c.num_seeds} numbers")
+    _validate_runner(c)
 
 
 VARIANTS = ("", "smoke")

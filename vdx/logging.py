@@ -1,6 +1,7 @@
 """What a run writes into its workdir, and how to read it back.
 
     config.json      the full config (json) of the run
+    vdx.lock         held (flock) by the process running in the workdir: its pid, host, command
     metrics.jsonl    one json object per evaluation (see `record`), appended and flushed at once
     events.out.tfevents.*   TensorBoard scalars of the means (tensorboardX), x axis = env steps
     (wandb)          the same scalars, only when `config.wandb` and wandb is installed
@@ -26,6 +27,7 @@ import numpy as np
 
 METRICS_FILE = "metrics.jsonl"
 CONFIG_FILE = "config.json"
+LOCK_FILE = "vdx.lock"
 TIMING_FIELDS = ("wall_seconds", "steps_per_second")  # differ between otherwise equal runs
 
 
@@ -102,6 +104,99 @@ def read_config(workdir: str):
     import ml_collections
     with open(os.path.join(workdir, CONFIG_FILE)) as f:
         return ml_collections.ConfigDict(json.load(f))
+
+
+class WorkdirBusy(RuntimeError):
+    """Another live process holds the workdir's lock (the message names it)."""
+
+
+class WorkdirLock:
+    """One process per workdir: an exclusive `flock` on `<workdir>/vdx.lock`, which also holds
+    the owner's pid, host, command and start time (json) for the message a second process gets.
+
+    The kernel drops a flock when its process dies (also on SIGKILL), so the lock of a killed
+    run is free; its file still names the dead process, and `acquire` returns that description
+    (a stale lock taken over). A clean `release` empties the file. Where the file system has no
+    flock, a lock whose pid is alive on this host counts as held."""
+
+    def __init__(self, workdir: str):
+        self.path = os.path.join(workdir, LOCK_FILE)
+        self._fd = None
+
+    def acquire(self) -> dict | None:
+        """Takes the lock; WorkdirBusy if another process holds it. Returns the owner recorded
+        in a stale lock (a process that died without releasing it), else None."""
+        import fcntl
+        import socket
+        import sys
+        import time as time_lib
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            flocked = True
+        except BlockingIOError:
+            holder = _read_lock(fd)
+            os.close(fd)
+            raise WorkdirBusy(self._busy(holder)) from None
+        except OSError:  # no flock on this file system: fall back to the recorded pid
+            flocked = False
+        previous = _read_lock(fd)
+        if (not flocked and previous and previous.get("host") == socket.gethostname()
+                and previous.get("pid") != os.getpid() and _alive(previous.get("pid"))):
+            os.close(fd)
+            raise WorkdirBusy(self._busy(previous))
+        argv = list(sys.argv) or ["python"]
+        if argv[0].endswith(os.path.join("vdx", "run.py")):
+            argv[0] = "python -m vdx.run"
+        me = {"pid": os.getpid(), "host": socket.gethostname(), "command": " ".join(argv)[:200],
+              "started": time_lib.strftime("%Y-%m-%dT%H:%M:%SZ", time_lib.gmtime())}
+        try:
+            data = (json.dumps(me) + "\n").encode()
+            os.pwrite(fd, data, 0)
+            os.ftruncate(fd, len(data))
+            os.fsync(fd)
+        except OSError:
+            os.close(fd)
+            raise
+        self._fd = fd
+        return previous or None
+
+    def _busy(self, holder: dict | None) -> str:
+        if not holder:
+            return (f"workdir {os.path.dirname(self.path)} is in use by another process (its "
+                    f"lock {self.path} is held); wait for it to finish or choose another --workdir")
+        return (f"workdir {os.path.dirname(self.path)} is in use by process {holder.get('pid')} "
+                f"on {holder.get('host')} (started {holder.get('started')}: "
+                f"{holder.get('command')}); wait for it to finish, stop it, or choose another "
+                f"--workdir")
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        import fcntl
+        try:
+            os.ftruncate(self._fd, 0)  # a released lock names nobody
+        except OSError:
+            pass
+        fcntl.flock(self._fd, fcntl.LOCK_UN)
+        os.close(self._fd)
+        self._fd = None
+
+
+def _read_lock(fd: int) -> dict | None:
+    try:
+        data = os.pread(fd, 4096, 0).decode(errors="replace").strip()
+        return json.loads(data) if data else None
+    except (OSError, ValueError):
+        return {"pid": "?", "host": "?", "started": "?", "command": "(unreadable lock file)"}
+
+
+def _alive(pid) -> bool:
+    try:
+        os.kill(int(pid), 0)
+    except (OSError, ValueError, TypeError):
+        return False
+    return True
 
 
 class RunLog:

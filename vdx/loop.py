@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import errno
+import json
 import os
 import signal
 import sys
@@ -19,7 +21,7 @@ from vdx import console as console_lib
 from vdx import logging as log_lib
 from vdx import train
 
-EXIT_OK, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 2, 3, 130
+EXIT_OK, EXIT_USAGE, EXIT_DIVERGED, EXIT_IO, EXIT_INTERRUPTED = 0, 2, 3, 4, 130
 EVAL_SEED_OFFSET = 1_000_003
 
 
@@ -68,32 +70,106 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
     device = jax.devices()[0]
     memory_line = checks.check_memory(abstract, config, device)
 
-    # ---- workdir, state
-    os.makedirs(workdir, exist_ok=True)
+    # ---- workdir: writable, ours alone, room for a checkpoint (all before anything compiles)
+    lock = _claim_workdir(workdir, config, abstract, out)
+    try:
+        return _run_claimed(config, workdir, out, t_session, trainer, abstract, device,
+                            memory_line)
+    finally:
+        lock.release()
+
+
+def _claim_workdir(workdir: str, config, abstract, out) -> log_lib.WorkdirLock:
+    """Creates and locks the workdir; RunError (one line) when it cannot be written, another
+    process runs in it, or its disk cannot hold a checkpoint."""
+    try:
+        os.makedirs(workdir, exist_ok=True)
+        lock = log_lib.WorkdirLock(workdir)
+        stale = lock.acquire()
+    except log_lib.WorkdirBusy as e:
+        raise checks.RunError(str(e)) from None
+    except OSError as e:
+        raise checks.RunError(io_problem(workdir, e) + "; accepted: a directory this user can "
+                              "write, on a disk with free space (--workdir DIR)") from None
+    try:
+        if stale:
+            out.warn(f"taking over the lock of process {stale.get('pid')} on "
+                     f"{stale.get('host')} (started {stale.get('started')}), which ended "
+                     f"without releasing it")
+        checks.check_disk(workdir, abstract, config, warn=out.warn)
+    except BaseException:
+        lock.release()
+        raise
+    return lock
+
+
+def io_problem(workdir: str, error: OSError) -> str:
+    """What went wrong writing into `workdir`, in a few words (errno's text and the file)."""
+    where = f" ({error.filename})" if getattr(error, "filename", None) else ""
+    reason = error.strerror or str(error).splitlines()[0]
+    if error.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"the disk of workdir {workdir} is full ({reason}{where})"
+    if error.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return f"workdir {workdir} is not writable ({reason}{where})"
+    if error.errno in (errno.ENOTDIR, errno.EEXIST):
+        return f"workdir {workdir} cannot be created ({reason}{where}: a part of the path is a file)"
+    return f"workdir {workdir} cannot be written ({reason}{where})"
+
+
+def io_error(error: BaseException) -> OSError | None:
+    """The OSError behind `error` (its cause chain; orbax / tensorstore wrap them), or one made
+    from an error message that names a full or read-only disk; None for other errors."""
+    seen, e = set(), error
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno is not None:
+            return e
+        e = e.__cause__ or e.__context__
+    text = str(error)
+    for code, phrase in ((errno.ENOSPC, "No space left on device"),
+                         (errno.EDQUOT, "Disk quota exceeded"),
+                         (errno.EROFS, "Read-only file system"),
+                         (errno.EACCES, "Permission denied")):
+        if phrase in text:
+            return OSError(code, phrase)
+    return None
+
+
+def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, memory_line) -> int:
+    num_seeds = config.num_seeds
     out.info(f"vdx.run: {config.get('name') or '(unnamed)'} | env {config.env_name} | learner "
              f"{config.learner} | {num_seeds} seed(s) | device {device.platform}:{device.id} "
              f"({device.device_kind}) | matmul precision {jax.config.jax_default_matmul_precision}")
     out.info(f"workdir: {os.path.abspath(workdir)}")
     out.info(memory_line)
-    checkpointer = ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints"),
-                                         keep=config.keep_checkpoints)
     try:
-        restored = checkpointer.restore_latest(abstract, config, log=out.warn)
-    except ckpt_lib.CheckpointMismatch as e:
-        raise checks.RunError(str(e)) from None
-    if restored is not None:
-        state, meta = restored
-        step, wall_before, lines = meta["step"], meta["wall_seconds"], meta["metrics_lines"]
-        out.info(f"resuming from the checkpoint of step {step} ({lines} evaluations logged, "
-                 f"{wall_before:.0f} s so far)")
-    else:
-        # Committed to the device like a restored state, so both compile to the same program.
-        state = jax.device_put(train.init_seeds(trainer), device)
-        step, wall_before, lines = 0, 0.0, 0
-    log_lib.write_config(workdir, config)
-    steps_to_env = config.num_envs * config.env_steps_per_train_step
-    log = log_lib.RunLog(workdir, config, resume_lines=lines, resume_env_steps=step * steps_to_env,
-                         console=out.info)
+        checkpointer = ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints"),
+                                             keep=config.keep_checkpoints)
+        try:
+            restored = checkpointer.restore_latest(abstract, config, log=out.warn)
+        except ckpt_lib.CheckpointMismatch as e:
+            raise checks.RunError(str(e)) from None
+        if restored is not None:
+            state, meta = restored
+            step, wall_before, lines = meta["step"], meta["wall_seconds"], meta["metrics_lines"]
+            out.info(f"resuming from the checkpoint of step {step} ({lines} evaluations logged, "
+                     f"{wall_before:.0f} s so far)")
+        else:
+            # Committed to the device like a restored state, so both compile to the same program.
+            state = jax.device_put(train.init_seeds(trainer), device)
+            step, wall_before, lines = 0, 0.0, 0
+        log_lib.write_config(workdir, config)
+        steps_to_env = config.num_envs * config.env_steps_per_train_step
+        log = log_lib.RunLog(workdir, config, resume_lines=lines,
+                             resume_env_steps=step * steps_to_env, console=out.info)
+    except checks.RunError:
+        raise
+    except Exception as e:  # noqa: BLE001 - only file-system errors are turned into a line
+        problem = io_error(e)
+        if problem is None:
+            raise
+        raise checks.RunError(io_problem(workdir, problem) + "; nothing was trained; accepted: "
+                              "a directory this user can write, on a disk with free space") from None
 
     reported = set()
     for seed, it, loss in divergence(state, trainer.diverged_loss_names):
@@ -128,6 +204,7 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
     if hasattr(signal, "SIGTERM") and _in_main_thread():
         previous_handler = signal.signal(signal.SIGTERM, _raise_interrupt)
     out.start_bar(total, min(step, total))
+    doing = "writing metrics.jsonl at step 0"
     try:
         if step == 0 and log.lines == 0:
             last_rec = evaluation({}, None)
@@ -145,10 +222,12 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
                     reported.add(seed)
                     out.warn(f"seed {seed} diverged at step {it} ({loss} became non-finite): "
                              f"frozen, excluded from the means; the other seeds go on")
+            doing = f"writing metrics.jsonl at step {step}"
             last_rec = evaluation(train_means, sps)
             out.advance(n, console_lib.headline(last_rec))
             if (config.checkpoint_every == 0 or step >= total
                     or step - max(last_checkpoint, 0) >= config.checkpoint_every):
+                doing = f"saving the checkpoint of step {step}"
                 checkpointer.save(step, state, config=config, wall_seconds=wall(),
                                   metrics_lines=log.lines)
                 last_checkpoint = step
@@ -161,6 +240,19 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
         print(f"vdx.run: interrupted at step {step}; {where}; re-run the same command to resume "
               f"(--workdir {workdir})", file=sys.stderr, flush=True)
         return EXIT_INTERRUPTED
+    except Exception as e:  # noqa: BLE001 - a full or unwritable disk mid-run: one line, exit 4
+        problem = io_error(e)
+        if problem is None:
+            raise
+        out.close_bar()
+        for close in (log.close, checkpointer.close):
+            try:
+                close()
+            except Exception:  # noqa: BLE001 - the disk is still full
+                pass
+        print(f"vdx.run: error: {disk_full_line(workdir, problem, doing, last_checkpoint, log)}",
+              file=sys.stderr, flush=True)
+        return EXIT_IO
     finally:
         if previous_handler is not None:
             signal.signal(signal.SIGTERM, previous_handler)
@@ -183,6 +275,32 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
         return EXIT_DIVERGED
     print(f"vdx.run: finished: {summary}", flush=True)
     return EXIT_OK
+
+
+def disk_full_line(workdir: str, problem: OSError, doing: str, last_checkpoint: int,
+                   log) -> str:
+    """What could not be written mid-run, what is saved, and how to resume (one line)."""
+    logged = []
+    try:
+        with open(log.path) as f:
+            for line in f:
+                try:
+                    logged.append(json.loads(line)["step"])
+                except (ValueError, KeyError, TypeError):
+                    pass  # a line torn by the full disk (dropped on resume)
+    except OSError:
+        pass
+    metrics = (f"metrics.jsonl up to step {logged[-1]}" if logged else "no metrics")
+    fix = {errno.ENOSPC: "free some space", errno.EDQUOT: "free some space"}.get(
+        problem.errno, "make the workdir writable")
+    if last_checkpoint >= 0:
+        saved = f"the latest complete checkpoint is step {last_checkpoint} ({metrics})"
+        resume = f"re-run the same command to resume from step {last_checkpoint}"
+    else:
+        saved = f"no checkpoint was written yet ({metrics})"
+        resume = "re-run the same command to start again"
+    return (f"{io_problem(workdir, problem)} while {doing}; saved: {saved}; "
+            f"{fix} and {resume} (--workdir {workdir})")
 
 
 def _in_main_thread() -> bool:
