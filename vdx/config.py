@@ -22,6 +22,10 @@ CHOICES = {
     "critic_output": ("", "linear", "tanh"),  # "" = the learner's default
     "her.strategy": ("future", "final"),
     "uvd.offset_distribution": ("uniform", "geometric"),
+    "demos.variant": ("states", "states+previous_action"),  # vdx.demos.VARIANTS
+    "vdi.critic_loss": ("huber", "squared"),  # authors' code: smooth L1; paper: squared
+    "vdi.offset_discount": ("gamma^N", "gamma"),  # code: ratio gamma^N; Algorithm 2: gamma
+    "vdi.state_density_on": ("future", "state"),  # d trained on: code / Algorithm 2
     "matmul_precision": ("default", "high", "highest", "bfloat16", "tensorfloat32", "float32",
                          "bfloat16_3x", "fastest"),
 }
@@ -90,6 +94,43 @@ def base_config() -> ml_collections.ConfigDict:
     c.uvd.average_logits = False
     c.uvd.spatial_smoothing = 0.0  # std of Gaussian noise on the density target
     c.uvd.temporal_smoothing = 0.0
+
+    # Demonstrations (vdx/demos.py) of the imitation learners (vdi, bc): which file, and which of
+    # its states (trajectory indices, () = all; every `every`-th step from `offset`; "states" s_t
+    # or "states+previous_action" (s_{t+1}, a_t)). Checked before anything compiles.
+    c.demos = ml_collections.ConfigDict()
+    c.demos.path = ""  # a .npz of `python -m vdx.demos record`; relative: to the cwd, else the repo
+    c.demos.trajectories = (0,)
+    c.demos.every = 20
+    c.demos.offset = 10
+    c.demos.variant = "states"
+
+    # VDI (vdx/agents/vdi.py; ../shared/docs/vdi-spec.md): defaults are the authors' code for
+    # HalfCheetah; the paper's departures are the other values of the CHOICES fields, optimizer
+    # "adam", flow_lr 1e-4 and exploration_decay_updates 25_000.
+    c.vdi = ml_collections.ConfigDict()
+    c.vdi.flow_lr = 1e-5  # RMSprop of both flows (paper Table 2: 1e-4)
+    c.vdi.flow_weight_decay = 1e-5  # density_l2
+    c.vdi.flow_layers = 5
+    c.vdi.flow_hidden = (400, 400)
+    c.vdi.density_window = 500_000  # the short replay memory of the flows
+    c.vdi.sequence_length = 4  # truncation T of the offsets; 0 = up to the episode end
+    c.vdi.offset_discount = "gamma^N"  # truncated-geometric ratio: gamma**N (N state features)
+    c.vdi.spatial_smoothing = 0.1  # std of the noise on the flows' target states
+    c.vdi.temporal_smoothing = 0.0  # lambda
+    c.vdi.state_density_on = "future"
+    c.vdi.density_factor = 4.0  # bound on a demo state's weight mean(d') / d'
+    c.vdi.density_burnin = 8_000  # updates before the critic learns (the actor: actor_burnin)
+    c.vdi.target_period = 8_000  # refresh F', d' and the demo weights every this many updates
+    c.vdi.target_period_early = 5_000  # ... every this many while update < target_early_updates
+    c.vdi.target_early_updates = 0
+    c.vdi.critic_loss = "huber"
+    c.vdi.critic_target_period = 2  # Polyak step of the target critics every this many updates
+    c.vdi.critic_output_bias = -1.0  # initial bias of the critics' last layer (Humanoid: 0)
+    c.vdi.critic_output_divisor = 10.0  # Q = last layer / this
+    c.vdi.exploration_decay_updates = 0  # after this many updates the behaviour sigma becomes
+    c.vdi.exploration_decay_noise = 0.1  # ... this (0 = never; code 250_000, paper 25_000)
+    c.vdi.normalization_rollouts = 10  # episodes of fresh noisy policies for the state range
 
     # Evaluation and bookkeeping (the runner)
     c.eval_every = 10_000  # train steps between evaluations
@@ -216,7 +257,9 @@ def validate(c: ml_collections.ConfigDict) -> None:
         if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
             _fail(field, value, "accepted: a positive integer")
     for field in ("min_replay_size", "actor_burnin", "random_action_steps", "checkpoint_every",
-                  "uvd.sequence_length", "uvd.flow_target_period"):
+                  "uvd.sequence_length", "uvd.flow_target_period", "demos.offset",
+                  "vdi.sequence_length", "vdi.density_burnin", "vdi.target_early_updates",
+                  "vdi.exploration_decay_updates", "vdi.normalization_rollouts"):
         value = c[field] if "." not in field else c[field.split(".")[0]][field.split(".")[1]]
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
             _fail(field, value, "accepted: an integer >= 0")
@@ -247,6 +290,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
         _fail("uvd.temporal_smoothing", c.uvd.temporal_smoothing, "accepted: a number in [0, 1)")
     if c.uvd.spatial_smoothing < 0:
         _fail("uvd.spatial_smoothing", c.uvd.spatial_smoothing, "accepted: a number >= 0")
+    _validate_imitation(c)
     from vdx.train import hyperparameter_fields
     sweepable = tuple(hyperparameter_fields(c.learner))
     for name, values in c.sweep.items():
@@ -256,6 +300,39 @@ def validate(c: ml_collections.ConfigDict) -> None:
         if len(values) != c.num_seeds:
             _fail(f"sweep.{name}", values, f"accepted: a list of num_seeds={c.num_seeds} numbers")
     _validate_runner(c)
+
+
+def _validate_imitation(c: ml_collections.ConfigDict) -> None:
+    """The `demos` and `vdi` groups (the file itself is read by the learner, before compiling)."""
+    d, v = c.demos, c.vdi
+    if not isinstance(d.path, str):
+        _fail("demos.path", d.path, "accepted: a path to a .npz demonstration file, or ''")
+    trajectories = d.trajectories
+    if (not isinstance(trajectories, (tuple, list))
+            or not all(isinstance(b, int) and not isinstance(b, bool) and b >= 0
+                       for b in trajectories)):
+        _fail("demos.trajectories", trajectories,
+              "accepted: a tuple of trajectory indices >= 0, () = all")
+    if not isinstance(d.every, int) or isinstance(d.every, bool) or d.every < 1:
+        _fail("demos.every", d.every, "accepted: an integer >= 1")
+    for field in ("vdi.flow_layers", "vdi.density_window", "vdi.target_period",
+                  "vdi.target_period_early", "vdi.critic_target_period"):
+        value = v[field.split(".")[1]]
+        if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+            _fail(field, value, "accepted: a positive integer")
+    if v.density_window > c.replay_size:
+        _fail("vdi.density_window", v.density_window,
+              f"accepted: at most replay_size={c.replay_size} (the window is a view of the buffer)")
+    for field in ("flow_lr", "critic_output_divisor", "density_factor"):
+        if not v[field] > 0:
+            _fail(f"vdi.{field}", v[field], "accepted: a positive number")
+    for field in ("flow_weight_decay", "spatial_smoothing", "exploration_decay_noise"):
+        if not v[field] >= 0:
+            _fail(f"vdi.{field}", v[field], "accepted: a number >= 0")
+    if not 0.0 <= v.temporal_smoothing < 1.0:
+        _fail("vdi.temporal_smoothing", v.temporal_smoothing, "accepted: a number in [0, 1)")
+    if not all(isinstance(h, int) and h > 0 for h in v.flow_hidden):
+        _fail("vdi.flow_hidden", v.flow_hidden, "accepted: a tuple of positive layer widths")
 
 
 VARIANTS = ("", "smoke")
@@ -272,6 +349,13 @@ def smoke(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     c.num_train_steps = 200
     c.replay_size = 8_000
     c.uvd.density_window = 2_000
+    c.vdi.flow_hidden = (32, 32)
+    c.vdi.flow_layers = 2
+    c.vdi.density_window = 2_000
+    c.vdi.density_burnin = 0
+    c.vdi.target_period = c.vdi.target_period_early = 50
+    c.vdi.target_early_updates = 0
+    c.vdi.normalization_rollouts = min(c.vdi.normalization_rollouts, 2)
     c.batch_size = 32
     c.min_replay_size = 64
     c.actor_burnin = 0

@@ -49,11 +49,11 @@ def pointmass(learner: str) -> ml_collections.ConfigDict:
     return c
 
 
-# The small imitation task (vdi / bc): a goal-less point mass starting at (-0.8, -0.5) and a
-# scripted demonstration (demos/record_scripted.py) that goes right to x = 0, then up to y = 0.5
-# and stays there; no reward.
+# The small imitation task (vdi / bc): a goal-less point mass starting at (-0.8, 0) and a
+# scripted demonstration (demos/record_scripted.py) that goes right at full speed along y = 0
+# into the wall at x = 1 (18 steps) and presses on there; no reward.
 POINTMASS_DEMOS = "demos/pointmass_path.npz"
-POINTMASS_PATH_ENV = {"goals": False, "start": (-0.8, -0.5), "start_noise": 0.02,
+POINTMASS_PATH_ENV = {"goals": False, "start": (-0.8, 0.0), "start_noise": 0.02,
                       "episode_length": 30}
 
 

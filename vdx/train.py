@@ -152,7 +152,10 @@ class Trainer:
         c = self.config
         action = self.learner.act(state.learner, env_state.obs, env_state.desired_goal, True)
         noise_key, random_key = jax.random.split(key)
-        noise = state.hparams["exploration_noise"] * jax.random.normal(noise_key, action.shape)
+        sigma = state.hparams["exploration_noise"]
+        if self.learner.exploration_noise is not None:  # the learner's schedule
+            sigma = self.learner.exploration_noise(sigma, state.updates)
+        noise = sigma * jax.random.normal(noise_key, action.shape)
         action = jnp.clip(action + noise, -1.0, 1.0)
         if c.random_action_steps:
             random_action = jax.random.uniform(random_key, action.shape, minval=-1.0, maxval=1.0)
@@ -274,6 +277,9 @@ class Trainer:
         env, c = self.env, self.config
         env_state = jax.vmap(env.reset)(jax.random.split(key, c.eval_episodes))
         policy = functools.partial(self.act, state)
+        learner_metrics = self.learner.evaluate  # optional: it sees the visited observations
+        env_metrics = getattr(env, "metrics", None)  # optional per-step env terms (locomotion)
+        env_metrics = env_metrics if callable(env_metrics) and learner_metrics else None
 
         def one_step(carry, _):
             env_state, alive, ret, reached = carry
@@ -281,13 +287,25 @@ class Trainer:
             nxt = jax.vmap(env.step)(env_state, action)
             ret = ret + alive * nxt.reward
             reached = jnp.maximum(reached, alive * nxt.success)
+            visited = None
+            if learner_metrics is not None:
+                visited = (nxt.obs, alive,
+                           jax.vmap(env_metrics)(nxt) if env_metrics is not None else {})
             alive = alive * (1.0 - nxt.done)
-            return (nxt, alive, ret, reached), None
+            return (nxt, alive, ret, reached), visited
 
         ones = jnp.ones((c.eval_episodes,), jnp.float32)
-        (final, _, ret, reached), _ = jax.lax.scan(
+        (final, _, ret, reached), visited = jax.lax.scan(
             one_step, (env_state, ones, 0.0 * ones, 0.0 * ones), None, length=env.episode_length)
         metrics = {"eval_return": jnp.mean(ret)}
+        if learner_metrics is not None:
+            obs, mask, step_metrics = visited  # (T, E, ...): time-major from the scan
+            episodes = {"obs": jnp.concatenate([env_state.obs[:, None],
+                                                jnp.swapaxes(obs, 0, 1)], axis=1),
+                        "mask": jnp.concatenate([ones[:, None], mask.T], axis=1),
+                        "return": ret, "step_mask": mask.T,
+                        "env_metrics": {k: x.T for k, x in step_metrics.items()}}
+            metrics.update(learner_metrics(state.learner, episodes))
         if env.goal_size:
             metrics["eval_success_any"] = jnp.mean(reached)
             metrics["eval_success_final"] = jnp.mean(final.success)

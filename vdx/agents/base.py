@@ -25,6 +25,14 @@ the `Learner` fields below and never branches on a learner's name.
 - `losses`: names of `update`'s metrics that must stay finite (a non-finite one freezes the
   seed; the trainer reports which).
 - `summarize(metrics stacked over the updates of one train step) -> dict of scalars`.
+- optional `exploration_noise(sigma, updates) -> sigma`: the behaviour noise after `updates`
+  gradient updates, given the configured (sweepable) sigma (a schedule; None: sigma throughout).
+- optional `evaluate(learner_state, episodes) -> dict of scalars`: extra evaluation metrics from
+  the trainer's deterministic evaluation episodes, `episodes` = {"obs": (E, T+1, D) the
+  observations visited (the first one and after every step), "mask": (E, T+1) 1 where the episode
+  was still running, "return": (E,), "step_mask": (E, T) 1 for the steps taken while running,
+  "env_metrics": {name: (E, T)} the env's per-step `metrics(state)` where it has that hook};
+  computed inside the compiled evaluation.
 """
 
 from __future__ import annotations
@@ -84,3 +92,5 @@ class Learner:
     summarize: Callable[[Mapping[str, jax.Array]], dict] = mean_metrics
     num_init_keys: int = 2
     num_update_keys: int = 3
+    exploration_noise: Callable[[jax.Array, jax.Array], jax.Array] | None = None
+    evaluate: Callable[[Any, Mapping[str, jax.Array]], dict] | None = None

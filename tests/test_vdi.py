@@ -1,0 +1,284 @@
+"""VDI and BC (vdx/agents/vdi.py, vdx/agents/bc.py): the critic target, the demo weighting, the
+offset sampler, the state normalisation and the closeness metric against hand-computed values;
+the demonstration checks of a config; and the small imitation task (the goal-less point mass
+and its scripted path, demos/pointmass_path.npz; no reward) where VDI's policy and BC's reach the
+demonstrated states and an untrained policy does not."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import REPO, run_cli
+
+from vdx import buffers, flows, networks, train
+from vdx import config as config_lib
+from vdx import demos as demos_lib
+from vdx.agents import vdi
+from vdx.agents.base import Transition
+
+
+def _experiment(name: str, arg: str = ""):
+    spec = importlib.util.spec_from_file_location(name, os.path.join(REPO, "experiments",
+                                                                     f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.get_config(arg)
+
+
+def _log_normal_mean(x):
+    """Averaged logits of a standard normal (a fresh flow is the identity): mean_d log N(x_d)."""
+    return np.mean(-0.5 * np.asarray(x, np.float64) ** 2 - 0.5 * math.log(2 * math.pi), -1)
+
+
+# ------------------------------------------------------------------------------ pure functions
+def test_critic_target_is_max_of_td_and_smoothed_density():
+    td = jnp.array([0.5, 0.1, 0.3, -0.2])
+    f = jnp.array([0.2, 0.4, 0.3, 0.1])
+    np.testing.assert_allclose(vdi.critic_target(td, f, 0.0), [0.5, 0.4, 0.3, 0.1])
+    # lambda 0.5: max(td, 0.5 td + 0.5 f) = [max(.5, .35), max(.1, .25), .3, max(-.2, -.05)]
+    np.testing.assert_allclose(vdi.critic_target(td, f, 0.5), [0.5, 0.25, 0.3, -0.05],
+                               rtol=1e-6)
+    # = lambda td + (1 - lambda) max(td, f)
+    np.testing.assert_allclose(vdi.critic_target(td, f, 0.98),
+                               0.98 * td + 0.02 * jnp.maximum(td, f), rtol=1e-6)
+
+
+def test_future_density_is_the_mean_logit_density_of_the_displacement_at_s_a():
+    key = jax.random.key(0)
+    flow = flows.init(key, 3, 3 + 2, num_layers=2, hidden_sizes=(8,))  # identity at init
+    s = jnp.array([[0.1, -0.2, 0.3]])
+    goal = jnp.array([[0.5, 0.5, -0.5]])
+    a = jnp.array([[0.2, -0.7]])
+    want = np.exp(_log_normal_mean(goal - s))
+    np.testing.assert_allclose(vdi.future_density(flow, goal, s, a), want, rtol=1e-5)
+
+
+def test_demo_weights_are_bounded_inverse_relative_densities():
+    d = jnp.array([1.0, 2.0, 4.0, 0.1])  # mean 1.775
+    w = vdi.demo_weights(d, 4.0)
+    np.testing.assert_allclose(w, [1.775, 0.8875, 0.44375, 4.0], rtol=1e-6)
+    p = w / jnp.sum(w)
+    np.testing.assert_allclose(p, np.array([1.775, 0.8875, 0.44375, 4.0]) / 7.10625, rtol=1e-6)
+    np.testing.assert_allclose(vdi.demo_weights(d, 100.0)[3], 17.75, rtol=1e-6)
+
+
+def test_state_normalisation_drops_constant_features_and_puts_evens_first():
+    states = np.array([[0.0, 10.0, 5.0, -1.0, 2.0],
+                       [2.0, 20.0, 5.0, 1.0, 4.0],
+                       [1.0, 15.0, 5.0, 0.0, 3.0]], np.float32)
+    order, low, high = vdi.fit_normalization(states)
+    # feature 2 is constant: kept [0, 1, 3, 4] -> evens of the kept [0, 3], then odds [1, 4]
+    assert order.tolist() == [0, 3, 1, 4]
+    np.testing.assert_array_equal(low, [0.0, -1.0, 10.0, 2.0])
+    np.testing.assert_array_equal(high, [2.0, 1.0, 20.0, 4.0])
+    x = vdi.normalize(jnp.asarray(states), tuple(order), low, high)
+    np.testing.assert_allclose(x, [[-1, -1, -1, -1], [1, 1, 1, 1], [0, 0, 0, 0]], atol=1e-6)
+
+
+def test_demo_distance_metric():
+    visited = jnp.array([[[0.0, 0.0], [1.0, 0.0], [5.0, 5.0]]])  # (E=1, T=3, 2)
+    mask = jnp.array([[1.0, 1.0, 0.0]])  # the last state does not count
+    demo = jnp.array([[0.0, 1.0], [1.0, 0.0], [4.0, 5.0]])
+    # nearest counted state: (0,0) at 1, (1,0) at 0, (1,0) at sqrt(9 + 25)
+    np.testing.assert_allclose(vdi.demo_distance(visited, mask, demo),
+                               [(1.0 + 0.0 + math.sqrt(34.0)) / 3], rtol=1e-6)
+
+
+def test_offsets_are_truncated_geometric_with_ratio_gamma_to_the_n():
+    """The flows' offsets: P(k) = r^k (1 - r) / (1 - r^T), r = gamma^N, k < T = min(4, steps
+    left), the target s_{t+k+1}; vdx.buffers.sample_future with gamma = gamma^N."""
+    gamma, n = 0.9, 3
+    r = vdi.offset_ratio(gamma, n)
+    assert r == pytest.approx(0.729)
+    assert vdi.offset_ratio(gamma, n, "gamma") == 0.9
+    steps = 40
+    example = {"obs": jnp.zeros(()), "next_obs": jnp.zeros(())}
+    buf = buffers.init(example, num_envs=1, capacity=200, max_episode_length=steps)
+    for t in range(steps):  # one episode: obs = t, next_obs = t + 1
+        buf = buffers.add(buf, {"obs": jnp.full((1,), float(t)),
+                                "next_obs": jnp.full((1,), float(t + 1))},
+                          jnp.array([t == steps - 1]))
+    sample = buffers.sample_future(buf, jax.random.key(0), 200_000, gamma=r, max_offset=4,
+                                   offset_distribution="geometric")
+    start, k = np.asarray(sample.now["obs"]), np.asarray(sample.offset)
+    np.testing.assert_array_equal(np.asarray(sample.future["next_obs"]), start + k + 1)
+    np.testing.assert_array_equal(np.asarray(sample.horizon), np.minimum(4, steps - start))
+    full = start < steps - 3  # T = 4
+    p = np.array([r ** j for j in range(4)]) * (1 - r) / (1 - r ** 4)
+    freq = np.bincount(k[full], minlength=4) / full.sum()
+    np.testing.assert_allclose(freq, p, atol=4e-3)
+    last = start == steps - 2  # T = 2: P(0) = 1 / (1 + r)
+    assert np.mean(k[last] == 0) == pytest.approx(1 / (1 + r), abs=0.03)
+    assert np.all(sample.weight == 1.0)
+
+
+# ------------------------------------------------------------------------------ the learner
+def _pointmass_vdi(**overrides):
+    c = config_lib.smoke(_experiment("pointmass_vdi"))
+    for k, v in overrides.items():
+        node = c
+        *parents, leaf = k.split(".")
+        for p in parents:
+            node = node[p]
+        node[leaf] = v
+    config_lib.validate(c)
+    return c
+
+
+def test_learner_declares_gamma_to_the_n_offsets_and_the_exploration_switch():
+    c = _pointmass_vdi(**{"vdi.exploration_decay_updates": 10, "vdi.exploration_decay_noise": 0.05})
+    trainer = train.make_train(c)
+    density = trainer.learner.samples["density"]
+    assert density.future and density.offsets == "geometric" and density.max_offset == 4
+    assert density.gamma == pytest.approx(c.gamma ** 2)  # N = 2 features (x, y)
+    noise = trainer.learner.exploration_noise
+    assert float(noise(jnp.float32(0.3), jnp.int32(9))) == pytest.approx(0.3)
+    assert float(noise(jnp.float32(0.3), jnp.int32(10))) == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize("smoothing", [0.0, 0.5])
+def test_update_regresses_the_critic_to_the_bound_at_s_a(smoothing):
+    """One update at update 0 (F', d' refreshed to the fresh flows, which are standard normals):
+    the critic's target is max(td, lambda td + (1 - lambda) f), f the mean-logit normal density of
+    s_bar - s in the normalised space, td = gamma min_i Q'_i(s', pi'(s'); s_bar); the demo
+    weights are min(mean d' / d', factor) of the standard normal d'."""
+    c = _pointmass_vdi(**{"vdi.temporal_smoothing": smoothing, "vdi.density_burnin": 0,
+                          "demos.every": 8, "batch_size": 4, "min_replay_size": 64})
+    trainer = train.make_train(c)
+    learner = trainer.learner
+    state = learner.init(tuple(jax.random.split(jax.random.key(1), 2)),
+                         train.default_hparams(c))
+    order = (0, 1)
+    norm = lambda x: vdi.normalize(x, order, state.norm_low, state.norm_high)
+    batch = Transition(obs=jnp.array([[-0.8, -0.5], [-0.5, -0.5], [0.0, 0.0], [0.0, 0.4]]),
+                       desired_goal=jnp.zeros((4, 0)),
+                       action=jnp.array([[1.0, 0.0], [0.5, 0.5], [0.0, 1.0], [-1.0, 0.0]]),
+                       reward=jnp.zeros(4), terminated=jnp.zeros(4),
+                       next_obs=jnp.array([[-0.7, -0.5], [-0.45, -0.45], [0.0, 0.1],
+                                           [-0.1, 0.4]]),
+                       next_achieved_goal=jnp.zeros((4, 0)))
+    future = buffers.FutureSample(now=batch, future=batch, offset=jnp.zeros(4, jnp.int32),
+                                  weight=jnp.ones(4), horizon=jnp.ones(4, jnp.int32))
+    draw = lambda name, key: future if name == "density" else batch
+    _, metrics = learner.update(state, draw, tuple(jax.random.split(jax.random.key(2), 3)),
+                                jnp.int32(0))
+    raw_demos = demos_lib.load_states(os.path.join(REPO, c.demos.path), trainer.env, (0,),
+                                      c.demos.every, c.demos.offset)
+    demos = norm(jnp.asarray(raw_demos))  # t = 0, 8, 16, 24
+    # every goal is one of the 4 demo states: the mean target over the batch, for each choice
+    s, s2 = norm(batch.obs), norm(batch.next_obs)
+    actor = networks.Actor(2, tuple(c.actor_hidden), c.activation)
+    critic = vdi.TwinGoalCritic(tuple(c.critic_hidden), c.activation, c.vdi.critic_output_bias,
+                                c.vdi.critic_output_divisor)
+    a2 = actor.apply({"params": state.target_actor}, s2)
+    targets = []
+    for g in demos:
+        goal = jnp.broadcast_to(g, s.shape)
+        td = c.gamma * np.min(critic.apply({"params": state.target_critic}, s2, a2, goal), 0)
+        f = np.exp(_log_normal_mean(goal - s))
+        targets.append(np.maximum(td, smoothing * td + (1 - smoothing) * f))
+    targets = np.stack(targets)  # (4 demo states, 4 transitions)
+    got = float(metrics["target_mean"])
+    # the sampled goals are uniform over the 4 demo states; the mean target lies between the
+    # extremes of the per-transition choices and matches one realisation of the choice
+    key = jax.random.split(jax.random.split(jax.random.key(2), 3)[1], 3)[1]
+    idx = np.asarray(jax.random.randint(key, (4,), 0, 4))
+    np.testing.assert_allclose(got, targets[idx, np.arange(4)].mean(), rtol=1e-5)
+    assert float(metrics["density_value"]) == pytest.approx(
+        np.exp(_log_normal_mean(demos[idx] - s)).mean(), rel=1e-5)
+    # demo weights refreshed from d' = N(0, I) at the demo states
+    d = np.exp(_log_normal_mean(demos))
+    want = np.minimum(d.mean() / d, c.vdi.density_factor)
+    p = want / want.sum()
+    assert float(metrics["demo_weight_max"]) == pytest.approx(p.max() * 4, rel=1e-5)
+
+
+def test_missing_demonstration_file_is_one_line_before_compiling(tmp_path):
+    c = _pointmass_vdi(**{"demos.path": str(tmp_path / "nothing.npz")})
+    with pytest.raises(vdi.DemonstrationError) as e:
+        train.make_train(c)
+    message = str(e.value)
+    assert "\n" not in message and "nothing.npz" in message
+    assert "python -m vdx.demos record" in message
+    proc = run_cli("vdx.run", "--config", "experiments/pointmass_vdi.py:smoke",
+                   f"--config.demos.path={tmp_path / 'nothing.npz'}",
+                   "--workdir", str(tmp_path / "run"), timeout=120)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    line = proc.stderr.strip().splitlines()[-1]
+    assert line.startswith("vdx.run: error: config.demos.path=") and "vdx.demos record" in line
+    assert not os.path.exists(tmp_path / "run" / "checkpoints")
+
+
+@pytest.mark.parametrize("field, value, accepted", [
+    ("demos.every", 0, "an integer >= 1"),
+    ("demos.variant", "actions", "accepted: states, states+previous_action"),
+    ("demos.trajectories", (-1,), "trajectory indices"),
+    ("vdi.critic_loss", "l1", "huber, squared"),
+    ("vdi.temporal_smoothing", 1.0, "[0, 1)"),
+    ("vdi.target_period", 0, "a positive integer"),
+])
+def test_config_validation_names_the_field(field, value, accepted):
+    c = _experiment("pointmass_vdi")
+    group, name = field.split(".")
+    c[group][name] = value
+    with pytest.raises(config_lib.ConfigError) as e:
+        config_lib.validate(c)
+    assert f"config.{field}=" in str(e.value) and accepted in str(e.value)
+
+
+def test_bc_refuses_demonstrations_without_actions():
+    c = config_lib.smoke(_experiment("pointmass_bc"))
+    c.demos.variant = "states+previous_action"
+    with pytest.raises(vdi.DemonstrationError, match="config.demos.variant"):
+        train.make_train(c)
+
+
+def test_shipped_pointmass_demonstrations_are_the_scripted_path():
+    spec = importlib.util.spec_from_file_location("record_scripted",
+                                                  os.path.join(REPO, "demos", "record_scripted.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    shipped = demos_lib.load(os.path.join(REPO, "demos", "pointmass_path.npz"))
+    fresh = module.record("pointmass")
+    np.testing.assert_allclose(shipped.obs, fresh.obs, atol=1e-6)
+    np.testing.assert_allclose(shipped.actions, fresh.actions, atol=1e-6)
+    assert np.all(shipped.rewards == 0)  # no reward in the imitation task
+
+
+# ------------------------------------------------------------------------------ the task
+def _train_and_evaluate(name: str, seeds: int = 2) -> tuple[dict, dict]:
+    c = _experiment(name)
+    c.num_seeds = seeds
+    config_lib.validate(c)
+    trainer = train.make_train(c)
+    state = train.init_seeds(trainer)
+    evaluate = jax.jit(jax.vmap(trainer.evaluate))
+    keys = jax.random.split(jax.random.key(1), seeds)
+    before = {k: np.asarray(v) for k, v in evaluate(state, keys).items()}
+    state, _ = trainer.sweep_chunk(c.num_train_steps)(state)
+    assert not np.any(np.asarray(state.diverged))
+    after = {k: np.asarray(v) for k, v in evaluate(state, keys).items()}
+    return before, after
+
+
+def test_vdi_reaches_the_demonstrated_states_without_reward():
+    before, after = _train_and_evaluate("pointmass_vdi")
+    assert np.all(before["eval_demo_distance"] > 0.6), before  # untrained: stays near the start
+    assert np.all(after["eval_demo_distance"] < VDI_DISTANCE), after
+    assert np.all(after["eval_return"] == 0)  # the env pays no reward
+
+
+def test_bc_with_actions_reaches_the_demonstrated_states():
+    before, after = _train_and_evaluate("pointmass_bc")
+    assert np.all(before["eval_demo_distance"] > 0.6), before
+    assert np.all(after["eval_demo_distance"] < BC_DISTANCE), after
+
+
+VDI_DISTANCE = 0.1  # mean over demonstrated states of the distance to the nearest visited one
+BC_DISTANCE = 0.05

@@ -1,0 +1,529 @@
+"""Value Density Imitation (VDI; paper section 4, Algorithm 2, appendices B.2 and D).
+
+Imitation from demonstrated states alone: no reward, no discriminator. Two normalizing flows are
+trained on the agent's own recent experience (the short replay window), with averaged logits
+(appendix D: log F = mean over the N per-dimension terms, i.e. the N-th root of the density):
+
+    F(s_bar - s | s, a)   the discounted density of the future state s_bar seen from (s, a)
+    d(s_bar)              the agent's state density
+
+    L_flows = -mean log F(y - s_t | s_t, a_t) - mean log d(y),   y = s_{t+k+1} + eps,
+    eps ~ N(0, spatial_smoothing^2 I),  k ~ truncated geometric with ratio gamma^N on [0, T)
+
+(T = min(sequence_length, steps stored ahead); the authors' offset sampler with
+`discount_factor ** state_dim`; `vdx.buffers.sample_future` with gamma = gamma^N). The twin
+critics Q_i(s, a; s_bar) (input [s, a, s_bar - s]) regress, for demonstrated s_bar drawn
+uniformly, towards the density-bounded target (eqs. 3-4 with temporal smoothing, appendix B.2;
+the authors' form, ../shared/docs/vdi-spec.md section 4):
+
+    td = gamma * min_i Q'_i(s', pi'(s'); s_bar)
+    f  = exp(mean-logit log F'(s_bar - s | s, a))          (the density at (s, a), factor 1)
+    y  = max(td, lambda * td + (1 - lambda) * f)           (= lambda td + (1 - lambda) max(td, f))
+
+with a Huber (smooth L1) or squared loss. The actor maximises Q_1(s, pi(s); s_bar) for s_bar
+drawn with P(s_bar_j) proportional to min(mean_i d'(s_bar_i) / d'(s_bar_j), density_factor)
+(eq. 5: the state-distribution gradient is the policy gradient weighted by 1 / d(s_bar);
+appendix B.2 "Bounding weights"). F', d' and the weights are frozen copies refreshed every
+`target_period` updates (appendix B.1 "Delayed density updates"), from update 0.
+
+State normalisation (appendix B.1 "Normalizing states"; spec section 2): each feature's [min, max]
+over the demonstrations and `normalization_rollouts` episodes of freshly initialised policies
+with Gaussian noise sigma = exploration_noise; constant features dropped; mapped to [-1, 1]; the
+kept features reordered even indices first, then odd ones (the coupling masks split halves).
+This runs on the host when the learner is made (one jitted rollout); the resulting ranges are
+part of the learner state (so a checkpoint carries them), the kept-feature order is static.
+Networks, flows and demonstrations all live in the normalised space; the replay buffer holds the
+env's raw observations.
+
+Evaluation adds (the `Learner.evaluate` hook): `eval_demo_distance`, the mean over demonstrated
+states of the smallest distance to a state the episode visited (raw observation units of the
+kept features; mean over episodes), its normalised-space twin, `eval_normalized_return`,
+the return over the demonstrations' mean return (where that is not 0), and where the env reports
+a fall penalty (`metrics(state)["reward_fall"]`, Humanoid-NonExploitable) `eval_fall_fraction`,
+the fraction of evaluation steps that ended fallen.
+
+Paper and code disagree in places (spec section 5); the code's choice is the default, the
+paper's a config value: optimizer adam, vdi.critic_loss squared, vdi.flow_lr 1e-4,
+vdi.exploration_decay_updates 25_000, vdi.offset_discount gamma (with sequence_length 0: the
+untruncated Geom(1 - gamma) of Algorithm 2), vdi.state_density_on state (d trained on s_t).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from typing import Any, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import optax
+from flax import struct
+
+import envs
+from vdx import checks, flows, networks, optim
+from vdx.agents.base import Learner, Sample
+
+HYPERPARAMETERS = {"actor_lr": "actor_lr", "critic_lr": "critic_lr", "flow_lr": "vdi.flow_lr"}
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+RECORD_HINT = ("record one with `python -m vdx.demos record --expert RUN_DIR --episodes 20 "
+               "--out {path}` (RUN_DIR: the workdir of a trained expert run)")
+
+
+class DemonstrationError(checks.RunError, ValueError):
+    """The demonstrations a config names cannot be used: one line naming the field or file and
+    what is accepted (the runner prints it and exits with status 2 before compiling)."""
+
+
+# ================================================================================ demonstrations
+@dataclasses.dataclass(frozen=True)
+class Demonstrations:
+    """What a learner takes from `config.demos`: states in the env's observation space, and for
+    behaviour cloning the actions taken in them."""
+
+    states: np.ndarray  # (M, observation_size) float32
+    actions: np.ndarray | None  # (M, action_size) float32, pairs only
+    mean_return: float  # mean return of the selected trajectories in the file
+    path: str
+
+
+def resolve_path(path: str) -> str:
+    """`path` as given if it exists (or is absolute), else relative to the repository."""
+    if os.path.isabs(path) or os.path.exists(path):
+        return path
+    in_repo = os.path.join(REPO, path)
+    return in_repo if os.path.exists(in_repo) else path
+
+
+def load_demonstrations(config: ml_collections.ConfigDict, env: envs.Env,
+                        pairs: bool = False) -> Demonstrations:
+    """The selection `config.demos` of its file, in `env`'s observation space (vdx.demos
+    `load_states` / `select_pairs`); DemonstrationError (one line) for a missing file or a
+    selection that does not fit, raised before anything compiles."""
+    from vdx import demos as demos_lib
+
+    d = config.demos
+    if not d.path:
+        raise DemonstrationError(
+            f"config.demos.path='' but learner {config.learner} needs demonstrations; accepted: "
+            f"a .npz demonstration file; " + RECORD_HINT.format(path="FILE.npz"))
+    path = resolve_path(d.path)
+    if not os.path.isfile(path):
+        raise DemonstrationError(f"config.demos.path={d.path!r}: no such demonstration file; "
+                                 + RECORD_HINT.format(path=d.path))
+    trajectories = tuple(d.trajectories) or None
+    try:
+        raw = demos_lib.load(path, check_env=False)
+        if pairs:
+            if d.variant != "states":
+                raise demos_lib.DemoError(f"config.demos.variant={d.variant!r} is invalid for "
+                                          f"learner {config.learner}; accepted: 'states' "
+                                          f"(state-action pairs)")
+            demos_lib.load(path)  # the checks of load_states
+            derive = demos_lib.has_physics(env) and raw.nq + raw.nv > 0
+            if not derive:
+                demos_lib.check_against_env(raw, env, same_variant=True)
+            states, actions = demos_lib.select_pairs(raw, trajectories, d.every, d.offset,
+                                                     env=env if derive else None)
+        else:
+            states = demos_lib.load_states(path, env, trajectories, d.every, d.offset, d.variant)
+            actions = None
+        chosen = (list(range(raw.num_trajectories)) if trajectories is None
+                  else list(trajectories))
+    except demos_lib.DemoError as e:
+        raise DemonstrationError(f"config.demos: {' '.join(str(e).split())}") from None
+    if states.shape[1] != env.observation_size:
+        raise DemonstrationError(
+            f"config.demos.variant={d.variant!r} gives states of size {states.shape[1]} but the "
+            f"env {config.env_name} observes {env.observation_size}; accepted: a variant in the "
+            f"env's observation space (for 'states+previous_action' an env that appends the "
+            f"previous action, env_kwargs.previous_action=True)")
+    return Demonstrations(states=np.asarray(states, np.float32),
+                          actions=None if actions is None else np.asarray(actions, np.float32),
+                          mean_return=float(np.mean(raw.returns[chosen])), path=path)
+
+
+# ================================================================================ normalisation
+def fit_normalization(states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(order, low, high) of the authors' state normalisation from the (K, D) states it is
+    fitted on: features with max > min kept, in the order kept[0::2] then kept[1::2]; low and
+    high their min and max in that order (spec section 2; environment_adapters.NormalizedEnv)."""
+    states = np.asarray(states, np.float64)
+    low, high = states.min(axis=0), states.max(axis=0)
+    kept = np.flatnonzero(high > low)
+    if kept.size < 2:
+        raise DemonstrationError(
+            f"the demonstrations and initial rollouts vary in {kept.size} feature(s); accepted: "
+            f"at least 2 (the flows need 2 dimensions)")
+    order = np.concatenate([kept[0::2], kept[1::2]])
+    return order, low[order].astype(np.float32), high[order].astype(np.float32)
+
+
+def normalize(x: jax.Array, order: Sequence[int], low: jax.Array, high: jax.Array) -> jax.Array:
+    """(x[..., order] - low) / (high - low) * 2 - 1: the kept features in [-1, 1] on the range."""
+    x = jnp.take(x, jnp.asarray(order), axis=-1)
+    return (x - low) / (high - low) * 2.0 - 1.0
+
+
+def initial_rollout_states(env: envs.Env, actor: networks.Actor, episodes: int, sigma: float,
+                           key: jax.Array) -> np.ndarray:
+    """(K, D) observations of `episodes` episodes, each of a freshly initialised `actor` on raw
+    observations with Gaussian action noise `sigma` (the authors' random_rollout_bounds): the
+    first observation and every one reached while the episode ran."""
+    def episode(key):
+        init_key, reset_key, noise_key = jax.random.split(key, 3)
+        first = env.reset(reset_key)
+        params = actor.init(init_key, first.obs)["params"]
+
+        def step(carry, k):
+            state, alive = carry
+            action = actor.apply({"params": params}, state.obs)
+            action = jnp.clip(action + sigma * jax.random.normal(k, action.shape), -1.0, 1.0)
+            nxt = env.step(state, action)
+            return (nxt, alive * (1.0 - nxt.done)), (nxt.obs, alive)
+
+        _, (obs, alive) = jax.lax.scan(step, (first, jnp.float32(1.0)),
+                                       jax.random.split(noise_key, env.episode_length))
+        return jnp.concatenate([first.obs[None], obs]), jnp.concatenate([jnp.ones(1), alive])
+
+    obs, alive = jax.jit(jax.vmap(episode))(jax.random.split(key, episodes))
+    obs, alive = np.asarray(obs), np.asarray(alive)
+    return obs[alive > 0]
+
+
+def fit_state_space(config: ml_collections.ConfigDict, env: envs.Env, demo_states: np.ndarray,
+                    actor: networks.Actor):
+    """`fit_normalization` over the demonstrations and `vdi.normalization_rollouts` initial
+    rollouts (key: fold_in(key(seed), 1); sigma: config.exploration_noise)."""
+    states = [demo_states]
+    if config.vdi.normalization_rollouts:
+        key = jax.random.fold_in(jax.random.key(config.seed), 1)
+        states.append(initial_rollout_states(env, actor, config.vdi.normalization_rollouts,
+                                             config.exploration_noise, key))
+    return fit_normalization(np.concatenate(states))
+
+
+# ================================================================================ the math
+def offset_ratio(gamma: float, num_features: int, discount: str = "gamma^N") -> float:
+    """The ratio of the truncated-geometric offsets: gamma^N (the authors' code) or gamma
+    (Algorithm 2's Geom(1 - gamma))."""
+    return float(gamma) ** num_features if discount == "gamma^N" else float(gamma)
+
+
+def log_density(flow: flows.FlowParams, x: jax.Array, context: jax.Array | None) -> jax.Array:
+    """Averaged logits (appendix D): mean over dimensions of the per-dimension log terms."""
+    return flows.log_prob(flow, x, context, reduce="mean")
+
+
+def future_density(flow: flows.FlowParams, goal: jax.Array, state: jax.Array,
+                   action: jax.Array) -> jax.Array:
+    """f = exp(mean-logit log F(s_bar - s | s, a))."""
+    return jnp.exp(log_density(flow, goal - state, jnp.concatenate([state, action], -1)))
+
+
+def critic_target(td: jax.Array, density: jax.Array, temporal_smoothing: float) -> jax.Array:
+    """y = max(td, lambda * td + (1 - lambda) * f)  (eqs. 3-4 with temporal smoothing, B.2)."""
+    return jnp.maximum(td, temporal_smoothing * td + (1.0 - temporal_smoothing) * density)
+
+
+def demo_weights(state_density: jax.Array, density_factor: float) -> jax.Array:
+    """Unnormalised sampling weights of the demonstrated states, min(mean d / d, factor)
+    (eq. 5's 1 / d(s_bar), bounded: appendix B.2; the authors' clamp)."""
+    return jnp.minimum(jnp.mean(state_density) / state_density, density_factor)
+
+
+def critic_loss_fn(kind: str):
+    """Elementwise loss of the TD error: smooth L1 (the authors' code) or squared (the paper)."""
+    if kind == "huber":
+        return lambda q, y: optax.huber_loss(q, y, delta=1.0)
+    if kind == "squared":
+        return lambda q, y: (q - y) ** 2
+    raise ValueError(f"vdi.critic_loss={kind!r}; accepted: huber, squared")
+
+
+def demo_distance(visited: jax.Array, mask: jax.Array, demo: jax.Array) -> jax.Array:
+    """Per episode, the mean over demonstrated states (M, D) of the smallest Euclidean distance
+    to a visited state (E, T, D) where `mask` (E, T) is 1: (E,)."""
+    d2 = jnp.sum((visited[:, :, None, :] - demo[None, None]) ** 2, axis=-1)  # (E, T, M)
+    d2 = jnp.where(mask[:, :, None] > 0, d2, jnp.inf)
+    return jnp.mean(jnp.sqrt(jnp.min(d2, axis=1)), axis=-1)
+
+
+# ================================================================================ networks
+class GoalCritic(nn.Module):
+    """Q(s, a; s_bar) = MLP([s, a, s_bar - s]) / divisor; last layer N(0, 0.01), bias `bias`
+    (the authors' QNetwork: 400-400 leaky ReLU, bias -1 HalfCheetah, 0 Humanoid)."""
+
+    hidden_sizes: Sequence[int] = (400, 400)
+    activation: str = "leaky_relu"
+    bias: float = -1.0
+    divisor: float = 10.0
+
+    @nn.compact
+    def __call__(self, state, action, goal):
+        act = networks.activation(self.activation)
+        x = jnp.concatenate([state, action, goal - state], -1)
+        for size in self.hidden_sizes:
+            x = act(nn.Dense(size)(x))
+        q = nn.Dense(1, kernel_init=nn.initializers.normal(0.01),
+                     bias_init=nn.initializers.constant(self.bias))(x)[..., 0]
+        return q / self.divisor
+
+
+class TwinGoalCritic(nn.Module):
+    """Two independent `GoalCritic`s from one vmapped init; returns (2, ...)."""
+
+    hidden_sizes: Sequence[int] = (400, 400)
+    activation: str = "leaky_relu"
+    bias: float = -1.0
+    divisor: float = 10.0
+
+    @nn.compact
+    def __call__(self, state, action, goal):
+        twin = nn.vmap(GoalCritic, variable_axes={"params": 0}, split_rngs={"params": True},
+                       in_axes=None, out_axes=0, axis_size=2)
+        return twin(self.hidden_sizes, self.activation, self.bias, self.divisor)(state, action,
+                                                                                 goal)
+
+
+@struct.dataclass
+class State:
+    actor: Any
+    target_actor: Any  # pi', the behaviour and evaluation policy (the authors')
+    critic: Any  # twin Q(s, a; s_bar)
+    target_critic: Any
+    flows: dict  # {"F": F(s_bar - s | s, a), "d": d(s_bar)}
+    target_flows: dict  # the frozen F', d'
+    actor_opt: Any
+    critic_opt: Any
+    flow_opt: Any  # one optimiser over both flows (the authors')
+    demo_weights: jax.Array  # (M,) unnormalised sampling weights of the demonstrated states
+    norm_low: jax.Array  # (N,) the state range of the normalisation, kept features
+    norm_high: jax.Array  # (N,)
+
+
+def refresh_period(update_index: jax.Array, v: ml_collections.ConfigDict) -> jax.Array:
+    """Updates between refreshes of F', d' and the weights: target_period_early while
+    update < target_early_updates, then target_period (the authors' Humanoid schedule)."""
+    return jnp.where(update_index < v.target_early_updates, v.target_period_early,
+                     v.target_period)
+
+
+# ================================================================================ the learner
+def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
+    c, v = config, config.vdi
+    demos = load_demonstrations(c, env)
+    actor = networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation)
+    order, low, high = fit_state_space(c, env, demos.states, actor)
+    order = tuple(int(i) for i in order)
+    n = len(order)
+    critic = TwinGoalCritic(tuple(c.critic_hidden), c.activation, v.critic_output_bias,
+                            v.critic_output_divisor)
+    actor_optimizer = optim.make_optimizer(c.optimizer, c.actor_lr)
+    critic_optimizer = optim.make_optimizer(c.optimizer, c.critic_lr)
+    flow_optimizer = optim.make_optimizer(c.optimizer, v.flow_lr, v.flow_weight_decay)
+    td_loss = critic_loss_fn(v.critic_loss)
+    raw_demos = jnp.asarray(demos.states)
+    num_demos = raw_demos.shape[0]
+    samples = {
+        "critic": Sample(batch_size=c.batch_size),
+        "density": Sample(batch_size=c.batch_size, future=True, offsets="geometric",
+                          max_offset=v.sequence_length or None, window=v.density_window,
+                          gamma=offset_ratio(c.gamma, n, v.offset_discount)),
+    }
+
+    def norm(state: State, x):
+        return normalize(x, order, state.norm_low, state.norm_high)
+
+    def policy(params, s):
+        return actor.apply({"params": params}, s)
+
+    def init(keys, hparams):
+        ac_key, flow_key = keys
+        actor_key, critic_key = jax.random.split(ac_key)
+        f_key, d_key = jax.random.split(flow_key)
+        s = jnp.zeros((n,), jnp.float32)
+        a = jnp.zeros((env.action_size,), jnp.float32)
+        actor_params = actor.init(actor_key, s)["params"]
+        critic_params = critic.init(critic_key, s, a, s)["params"]
+        flow_params = {
+            "F": flows.init(f_key, n, n + env.action_size, num_layers=v.flow_layers,
+                            hidden_sizes=tuple(v.flow_hidden)),
+            "d": flows.init(d_key, n, 0, num_layers=v.flow_layers,
+                            hidden_sizes=tuple(v.flow_hidden)),
+        }
+        copy = lambda tree: jax.tree.map(jnp.copy, tree)
+        return State(
+            actor=actor_params, target_actor=copy(actor_params), critic=critic_params,
+            target_critic=copy(critic_params), flows=flow_params,
+            target_flows=copy(flow_params),
+            actor_opt=optim.set_learning_rate(actor_optimizer.init(actor_params),
+                                              hparams["actor_lr"]),
+            critic_opt=optim.set_learning_rate(critic_optimizer.init(critic_params),
+                                               hparams["critic_lr"]),
+            flow_opt=optim.set_learning_rate(flow_optimizer.init(flow_params),
+                                             hparams["flow_lr"]),
+            demo_weights=jnp.ones((num_demos,), jnp.float32),
+            norm_low=jnp.asarray(low), norm_high=jnp.asarray(high))
+
+    def refresh(state: State, update_index):
+        """F', d' <- F, d and the demo weights from d', every refresh_period updates."""
+        def do(state):
+            target = jax.tree.map(jnp.copy, state.flows)
+            density = jnp.exp(log_density(target["d"], norm(state, raw_demos), None))
+            return state.replace(target_flows=target,
+                                 demo_weights=demo_weights(density, v.density_factor))
+        return jax.lax.cond(update_index % refresh_period(update_index, v) == 0, do,
+                            lambda s: s, state)
+
+    def flow_update(state: State, draw, key):
+        sample_key, noise_key = jax.random.split(key)
+        sample = draw("density", sample_key)
+        s, a = norm(state, sample.now.obs), sample.now.action
+        y = norm(state, sample.future.next_obs)
+        y = y + v.spatial_smoothing * jax.random.normal(noise_key, y.shape)
+        d_on = y if v.state_density_on == "future" else s
+
+        def loss(p):
+            nll_f = -jnp.mean(log_density(p["F"], y - s, jnp.concatenate([s, a], -1)))
+            nll_d = -jnp.mean(log_density(p["d"], d_on, None))
+            return nll_f + nll_d, (nll_f, nll_d)
+
+        params, opt, total, (nll_f, nll_d) = optim.gradient_step(loss, state.flows,
+                                                                  state.flow_opt, flow_optimizer)
+        return state.replace(flows=params, flow_opt=opt), {
+            "flow_loss": total, "flow_nll": nll_f, "state_flow_nll": nll_d}
+
+    def critic_update(state: State, batch, goal, key, update_index):
+        s, s2 = norm(state, batch.obs), norm(state, batch.next_obs)
+        a2 = policy(state.target_actor, s2)
+        if c.target_noise:
+            noise = jnp.clip(c.target_noise * jax.random.normal(key, a2.shape),
+                             -c.target_noise_clip, c.target_noise_clip)
+            a2 = jnp.clip(a2 + noise, -1.0, 1.0)
+        alive = 1.0 - batch.terminated
+        td = c.gamma * alive * jnp.min(critic.apply({"params": state.target_critic}, s2, a2,
+                                                    goal), axis=0)
+        f = future_density(state.target_flows["F"], goal, s, batch.action)
+        y = jax.lax.stop_gradient(alive * critic_target(td, f, v.temporal_smoothing))
+
+        def loss(p):
+            q = critic.apply({"params": p}, s, batch.action, goal)
+            return jnp.sum(jnp.mean(td_loss(q, y[None]), axis=-1)), jnp.mean(q[0])
+
+        params, opt, value, q_mean = optim.gradient_step(loss, state.critic, state.critic_opt,
+                                                         critic_optimizer)
+        k = update_index - v.density_burnin + 1  # critic updates done, this one included
+        target = jax.lax.cond(k % v.critic_target_period == 0,
+                              lambda t: optim_polyak(t, params, c.tau), lambda t: t,
+                              state.target_critic)
+        metrics = {"critic_loss": value, "q_mean": q_mean, "target_mean": jnp.mean(y),
+                   "density_value": jnp.mean(f),
+                   "bound_active_fraction": jnp.mean((f > td).astype(jnp.float32))}
+        return state.replace(critic=params, critic_opt=opt, target_critic=target), metrics
+
+    def actor_update(state: State, batch, goal):
+        s = norm(state, batch.obs)
+
+        def loss(p):
+            return -jnp.mean(critic.apply({"params": state.critic}, s, policy(p, s), goal)[0]), None
+
+        params, opt, value, _ = optim.gradient_step(loss, state.actor, state.actor_opt,
+                                                    actor_optimizer)
+        return state.replace(actor=params, actor_opt=opt,
+                             target_actor=optim_polyak(state.target_actor, params, c.tau)), value
+
+    def update(state: State, draw, keys, update_index):
+        flow_key, critic_key, actor_key = keys
+        state = refresh(state, update_index)
+        state, metrics = flow_update(state, draw, flow_key)
+        sample_key, uniform_key, noise_key = jax.random.split(critic_key, 3)
+        batch = draw("critic", sample_key)
+        demo = norm(state, raw_demos)
+        uniform_goal = demo[jax.random.randint(uniform_key, (c.batch_size,), 0, num_demos)]
+        weighted_goal = demo[jax.random.categorical(actor_key, jnp.log(state.demo_weights),
+                                                    shape=(c.batch_size,))]
+
+        def skip_critic(state):
+            zero = jnp.float32(0.0)
+            return state, {"critic_loss": zero, "q_mean": zero, "target_mean": zero,
+                           "density_value": zero, "bound_active_fraction": zero}
+
+        state, critic_metrics = jax.lax.cond(
+            update_index >= v.density_burnin,
+            lambda s: critic_update(s, batch, uniform_goal, noise_key, update_index),
+            skip_critic, state)
+        do_actor = update_index >= c.actor_burnin
+        state, a_loss = jax.lax.cond(do_actor, lambda s: actor_update(s, batch, weighted_goal),
+                                     lambda s: (s, jnp.float32(0.0)), state)
+        p = state.demo_weights / jnp.sum(state.demo_weights)
+        metrics = {**metrics, **critic_metrics, "actor_loss": a_loss,
+                   "actor_updated": do_actor.astype(jnp.float32),
+                   "critic_updated": (update_index >= v.density_burnin).astype(jnp.float32),
+                   "demo_weight_max": jnp.max(p) * num_demos,
+                   "demo_weight_effective": 1.0 / (jnp.sum(p ** 2) * num_demos)}
+        return state, metrics
+
+    def summarize(metrics):
+        """Means over the updates of a train step; actor / critic metrics over the updates that
+        stepped them."""
+        mean = {k: jnp.mean(x) for k, x in metrics.items()}
+        for flag, names in (("actor_updated", ("actor_loss",)),
+                            ("critic_updated", ("critic_loss", "q_mean", "target_mean",
+                                                "density_value", "bound_active_fraction"))):
+            n_steps = jnp.maximum(jnp.sum(metrics[flag]), 1.0)
+            for name in names:
+                mean[name] = jnp.sum(metrics[name] * metrics[flag]) / n_steps
+        return mean
+
+    def act(state: State, obs, goal, behaviour):
+        del goal, behaviour  # goal-less; pi' acts and is evaluated (the authors')
+        params = state.target_actor if c.explore_with_target_policy else state.actor
+        return policy(params, norm(state, obs))
+
+    exploration = None
+    if v.exploration_decay_updates:
+        def exploration(sigma, updates):
+            return jnp.where(updates >= v.exploration_decay_updates,
+                             jnp.float32(v.exploration_decay_noise), sigma)
+
+    return Learner(
+        name="vdi", samples=samples,
+        losses=("flow_loss", "critic_loss", "actor_loss"),
+        init=init, update=update, act=act, summarize=summarize,
+        exploration_noise=exploration,
+        evaluate=make_evaluate(order, raw_demos, demos.mean_return))
+
+
+def optim_polyak(target, online, tau: float):
+    """theta' <- (1 - tau) theta' + tau theta."""
+    return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
+
+
+def make_evaluate(order: Sequence[int], raw_demos: jax.Array, mean_return: float):
+    """The `Learner.evaluate` hook of the imitation learners: closeness of the visited states
+    to the demonstrated ones, raw and normalised, and the return relative to the demos'."""
+    order = jnp.asarray(order)
+
+    def evaluate(state, episodes):
+        obs, mask = episodes["obs"], episodes["mask"]
+        raw = jnp.take(raw_demos, order, axis=-1)
+        metrics = {
+            "eval_demo_distance": jnp.mean(demo_distance(jnp.take(obs, order, axis=-1), mask,
+                                                         raw)),
+            "eval_demo_distance_normalized": jnp.mean(demo_distance(
+                normalize(obs, order, state.norm_low, state.norm_high), mask,
+                normalize(raw_demos, order, state.norm_low, state.norm_high)))}
+        if mean_return != 0 and math.isfinite(mean_return):
+            metrics["eval_normalized_return"] = jnp.mean(episodes["return"]) / mean_return
+        fall = episodes.get("env_metrics", {}).get("reward_fall")
+        if fall is not None:  # the locomotion envs' fall penalty term (Humanoid-NonExploitable)
+            step_mask = episodes["step_mask"]
+            metrics["eval_fall_fraction"] = (jnp.sum((fall < 0) * step_mask)
+                                             / jnp.maximum(jnp.sum(step_mask), 1.0))
+        return metrics
+
+    return evaluate
