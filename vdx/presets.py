@@ -61,10 +61,12 @@ def pointmass_imitation(learner: str) -> ml_collections.ConfigDict:
     """Imitate the demonstrated point-mass path (CPU, a minute or two): `vdi` from every second
     demonstrated state (15 states, no actions), `bc` from all 30 state-action pairs.
 
-    VDI at small scale: gamma 0.98 (offsets with ratio gamma^2), Adam 1e-3 everywhere, 64-64
-    networks, 4 coupling layers of 64-64, spatial smoothing 0.1 (normalised units), the frozen
-    flows and demo weights refreshed every 500 updates, critic from update 500, actor from 1000,
-    exploration sigma 0.3."""
+    VDI at small scale: gamma 0.98 (offsets with ratio gamma^2), Adam (actor 1e-4, critic and
+    flows 1e-3), 64-64 networks, 4 coupling layers of 64-64, spatial smoothing 0.1 (normalised
+    units), density factor 2, the frozen flows and demo weights refreshed every 500 updates,
+    critic from update 500, actor from 1000, exploration sigma 0.5 (measured on CPU, 3 seeds x
+    2000 train steps: 2 of 3 seeds trace the path to within 0.02, the third saturates
+    diagonally into a wall; actor lr 1e-3 or sigma 0.3 saturate more often)."""
     c = pointmass(learner)
     c.name = f"pointmass_{learner}"
     c.env_kwargs = ml_collections.ConfigDict(dict(POINTMASS_PATH_ENV))
@@ -72,15 +74,16 @@ def pointmass_imitation(learner: str) -> ml_collections.ConfigDict:
     c.gamma = 0.98
     c.num_envs = 8
     c.updates_per_train_step = 2
-    c.num_train_steps = 2_500
+    c.num_train_steps = 2_000
     c.replay_size = 50_000
     c.min_replay_size = 1_000
     c.batch_size = 128
-    c.exploration_noise = 0.3
+    c.exploration_noise = 0.5
     c.actor_burnin = 1_000
     c.tau = 0.01
     c.optimizer = "adam"
-    c.actor_lr = c.critic_lr = 1e-3
+    c.actor_lr, c.critic_lr = 1e-4, 1e-3
+    c.vdi.density_factor = 2.0
     c.actor_hidden = c.critic_hidden = (64, 64)
     c.vdi.flow_lr = 1e-3
     c.vdi.flow_hidden = (64, 64)
