@@ -38,6 +38,7 @@ TINY = textwrap.dedent("""
         c.critic_hidden = (32, 32)
         c.actor_burnin = 10
         c.uvd.density_window = 500
+        c.vdi.density_window = 500
         c.eval_every = 25
         c.num_train_steps = 100
         c.eval_episodes = 4
@@ -192,14 +193,40 @@ def test_plot_writes_png(full_run, tmp_path):
     assert plot.main([workdir, "--metric", "eval_nope"]) == 2
 
 
-def test_render_cliffwalk_strip(full_run, tmp_path):
+def test_render_cliffwalk_strip_and_video(full_run, tmp_path):
     from vdx import render
     _, workdir = full_run
-    out = render.render_run(workdir, str(tmp_path / "episode.mp4"), log=lambda *_: None)
-    assert out.endswith(".png")  # the cliff walk always gets an image strip
+    out = render.render_run(workdir, str(tmp_path / "episode.png"), log=lambda *_: None)
+    assert out == str(tmp_path / "episode.png")
     from PIL import Image
     image = np.asarray(Image.open(out))
     assert image.ndim == 3 and image.shape[1] > image.shape[0]
+    # --out FILE.mp4 is a video (never quietly a PNG); the 96x48 grid frames are enlarged
+    out = render.render_run(workdir, str(tmp_path / "episode.mp4"), log=lambda *_: None)
+    assert out == str(tmp_path / "episode.mp4")
+    with open(out, "rb") as f:
+        assert f.read(12)[4:8] == b"ftyp"  # an MP4 container
+    import imageio
+    with imageio.get_reader(out) as reader:
+        first = reader.get_data(0)
+        frames = 1 + sum(1 for _ in reader)
+    assert first.shape[1] >= render.VIDEO_MIN_WIDTH and frames >= 2
+
+
+def test_render_refuses_unknown_or_unavailable_format(full_run, tmp_path, capsys, monkeypatch):
+    from vdx import render
+    _, workdir = full_run
+    assert render.main([workdir, "--out", str(tmp_path / "episode.gif")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"vdx.render: error: --out {tmp_path / 'episode.gif'}: accepted: a file name "
+                   f"ending in .mp4 (a video) or .png (an image strip)")
+    monkeypatch.setattr(render, "can_write_mp4", lambda: False)
+    assert render.main([workdir, "--out", str(tmp_path / "episode.mp4")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(
+        f"vdx.render: error: --out {tmp_path / 'episode.mp4'}: an mp4 needs the imageio-ffmpeg "
+        f"package, which is not installed (pip install -e '.[video]')"), err
+    assert not (tmp_path / "episode.mp4").exists() and not (tmp_path / "episode.png").exists()
 
 
 def test_render_refuses_env_without_renderer(tiny, tmp_path, capsys):

@@ -4,7 +4,9 @@
         [--config.<field>=<value> ...] [--workdir DIR]
 
 * `--config FILE[:ARG]` an ml_collections config file whose `get_config(ARG)` returns the config
-  (ARG: "" / absent = the full experiment, "smoke" = a CPU run of under two minutes). The config
+  (ARG: "" / absent = the full experiment, "smoke" = a CPU run of under two minutes). A file
+  that does not load (syntax error, an exception, no get_config) or returns no vdx config
+  (another project's, a mistyped field) is one line naming the file and the problem. The config
   is locked: a mistyped `--config.<field>` fails with the nearest valid names. The free-form
   mappings `--config.sweep.<name>=[v1,v2,...]` (per-seed values of a sweepable
   hyper-parameter, one per seed) and `--config.env_kwargs.<name>=<value>` (env constructor
@@ -14,13 +16,18 @@
 * `--workdir DIR` (default `runs/<config.name>/<UTC timestamp>`). Re-running the same command
   on the same workdir resumes from its latest checkpoint; `--workdir DIR` alone (no --config)
   resumes with the config stored in DIR/config.json. See `vdx.checkpoint.RESUMABLE_FIELDS` for
-  the fields that may change on resume (e.g. a larger `num_train_steps` extends a run).
+  the fields that may change on resume (e.g. a larger `num_train_steps` extends a run). One
+  process per workdir: a second one is refused, naming the first (DIR/vdx.lock); the lock of a
+  killed process is taken over. Checkpoints are verified against their checksums on restore; a
+  damaged one is moved aside with a warning and the previous one restored.
 
-Before anything compiles, the config is validated (`vdx.config.validate`, the env name and
-settings, the matmul precision) and the device memory of the seed-stacked TrainState (replay
-buffers x seeds) is computed exactly with `jax.eval_shape` and compared with what the device
-has. Every such error is one line on stderr naming the field, its value and what is accepted;
-exit status 2.
+Before anything compiles, the config is validated (`vdx.config.validate`: every range,
+including each `sweep` value against the field it sweeps, no nan; the env name and settings,
+the matmul precision; `devices` must be "all": multi-device sharding is not implemented yet)
+and the device memory of the seed-stacked TrainState (replay buffers x seeds) is computed
+exactly with `jax.eval_shape` and compared with what the device has; the workdir must be
+writable, free and on a disk with room for a checkpoint. Every such error is one line on
+stderr naming the field (or file), its value and what is accepted; exit status 2.
 
 Training runs in chunks of `eval_every` train steps (one compiled `trainer.sweep_chunk`), each
 followed by an evaluation of every seed (`jit(vmap(trainer.evaluate))`, E deterministic
@@ -31,10 +38,12 @@ runner reports it once (seed, step, loss), leaves it out of the means and goes o
 others.
 
 Files in the workdir: config.json, metrics.jsonl, events.out.tfevents.* (TensorBoard),
-checkpoints/<step>/ (see vdx.checkpoint), wandb/ when `config.wandb` and wandb is installed.
+checkpoints/<step>/ (see vdx.checkpoint; with checksums.json), vdx.lock, wandb/ when
+`config.wandb` and wandb is installed.
 
 Exit status: 0 finished; 2 invalid command line / config / workdir (nothing trained);
-3 finished, but at least one seed diverged; 130 interrupted (resume with the same command).
+3 finished, but at least one seed diverged; 4 the disk filled up or became unwritable mid-run
+(one line: what is saved, how to resume); 130 interrupted (resume with the same command).
 
 Compilation dominates short runs; set JAX_COMPILATION_CACHE_DIR=<dir> to keep compiled programs
 between runs.

@@ -3,10 +3,13 @@
 Restores the latest checkpoint of RUN_DIR (only the learner, never the replay buffer), rolls out
 the deterministic policy mu(s) of seed I (default 0) for one episode -- the first evaluation
 episode of that seed at the checkpoint's step, same reset key -- and writes its frames from
-`env.render(state)`: an mp4 (imageio with its ffmpeg plugin) when FILE ends in .mp4 and the
-plugin is installed, otherwise a PNG image strip (the cliff walk always writes a strip).
-Default FILE: RUN_DIR/render_step<step>.mp4 (or .png). Prints the path and the episode's return
-and success. Exit status 2 when the run, its checkpoint or the env's renderer is missing.
+`env.render(state)`: FILE.mp4 is a video (needs imageio's ffmpeg plugin, the `video` extra:
+pip install -e '.[video]'; small frames are enlarged), FILE.png an image strip of the frames.
+Default FILE: RUN_DIR/render_step<step>.mp4 when the plugin is installed and the env is not the
+cliff walk, otherwise RUN_DIR/render_step<step>.png. Prints the path and the episode's return
+and success. Exit status 2 (one line, before anything is restored) when the run, its
+checkpoint or the env's renderer is missing, FILE is neither .mp4 nor .png, or FILE is .mp4
+and imageio-ffmpeg is not installed.
 MuJoCo envs render headless through MUJOCO_GL (default here: egl; osmesa also works on CPUs).
 """
 
@@ -84,11 +87,48 @@ def can_write_mp4() -> bool:
             and importlib.util.find_spec("imageio_ffmpeg") is not None)
 
 
+VIDEO_MIN_WIDTH = 320  # frames narrower than this are enlarged (nearest) in a video
+
+
+def video_frames(frames: list[np.ndarray]) -> list[np.ndarray]:
+    """RGB uint8 frames for an H.264 video: enlarged by an integer factor to at least
+    VIDEO_MIN_WIDTH wide, padded to even sizes (yuv420p)."""
+    frames = [np.asarray(f, np.uint8)[..., :3] for f in frames]
+    scale = max(1, -(-VIDEO_MIN_WIDTH // frames[0].shape[1]))
+    out = []
+    for f in frames:
+        if scale > 1:
+            f = np.repeat(np.repeat(f, scale, axis=0), scale, axis=1)
+        pad = ((0, f.shape[0] % 2), (0, f.shape[1] % 2), (0, 0))
+        out.append(np.pad(f, pad, mode="edge") if any(p[1] for p in pad) else f)
+    return out
+
+
+def output_kind(out: str | None) -> str | None:
+    """'mp4' or 'png' for FILE (None: the default); RenderError for anything else, or for an
+    .mp4 without imageio-ffmpeg."""
+    if out is None:
+        return None
+    ext = os.path.splitext(out)[1].lower()
+    if ext == ".mp4":
+        if not can_write_mp4():
+            raise RenderError(f"--out {out}: an mp4 needs the imageio-ffmpeg package, which is not "
+                              f"installed (pip install -e '.[video]'); accepted: install it, or "
+                              f"--out {os.path.splitext(out)[0]}.png for an image strip")
+        return "mp4"
+    if ext == ".png":
+        return "png"
+    raise RenderError(f"--out {out}: accepted: a file name ending in .mp4 (a video) or .png (an "
+                      f"image strip)")
+
+
 def render_run(run_dir: str, out: str | None = None, seed_index: int = 0, fps: int = 25,
                log=print) -> str:
     from vdx import checkpoint as ckpt_lib
     from vdx import checks, train
     from vdx import logging as log_lib
+
+    kind = output_kind(out)
 
     if not os.path.isfile(os.path.join(run_dir, log_lib.CONFIG_FILE)):
         raise RenderError(f"{run_dir} is not a run directory (no {log_lib.CONFIG_FILE})")
@@ -127,22 +167,20 @@ def render_run(run_dir: str, out: str | None = None, seed_index: int = 0, fps: i
     policy = train.seed_policy(trainer, state, seed_index)
     frames, (ret, reached, final) = rollout(config, step, policy, env, seed_index)
 
-    strip = config.env_name in STRIP_ENVS or (out is not None and not out.endswith(".mp4"))
-    if not strip and not can_write_mp4():
-        log("imageio's ffmpeg plugin (imageio-ffmpeg) is not installed: writing a PNG strip")
-        strip = True
-    if out is None:
-        out = os.path.join(run_dir, f"render_step{step}.{'png' if strip else 'mp4'}")
-    elif strip and out.endswith(".mp4"):
-        out = out[:-len(".mp4")] + ".png"
+    if kind is None:
+        kind = "png" if config.env_name in STRIP_ENVS or not can_write_mp4() else "mp4"
+        if kind == "png" and config.env_name not in STRIP_ENVS:
+            log("imageio-ffmpeg is not installed (pip install -e '.[video]' for an mp4): "
+                "writing a PNG strip")
+        out = os.path.join(run_dir, f"render_step{step}.{kind}")
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    if strip:
+    if kind == "png":
         write_png(out, image_strip(frames))
     else:
         import imageio
         with imageio.get_writer(out, fps=fps, macro_block_size=1) as writer:
-            for frame in frames:
-                writer.append_data(np.asarray(frame, np.uint8)[..., :3])
+            for frame in video_frames(frames):
+                writer.append_data(frame)
     summary = f"return {ret:.3g}"
     if env.goal_size:
         summary += f", success_any {reached:.0f}, success_final {final:.0f}"
