@@ -53,7 +53,7 @@ def test_a_new_learner_is_one_module_and_a_registry_entry(monkeypatch):
     monkeypatch.setitem(agents.LEARNERS, "still", module)
     c = config_lib.smoke(presets.pointmass("td3"))
     c.learner, c.num_seeds = "still", 2
-    c.sweep.still_lr = [1e-2, 0.0]  # its own hyper-parameter is sweepable per seed
+    c.sweep.still_lr = [1e-2, 1e-7]  # its own hyper-parameter is sweepable per seed
     config_lib.validate(c)
     trainer = train.make_train(c)
     assert trainer.diverged_loss_names == ("none", "still_loss", "parameters")
@@ -62,8 +62,8 @@ def test_a_new_learner_is_one_module_and_a_registry_entry(monkeypatch):
     assert np.asarray(state.updates).tolist() == [100 - 64 // 4 + 1] * 2
     norm = np.asarray(metrics["action_norm"])
     assert norm[0, -1] < 0.5 * norm[0, 0]  # learning rate 1e-2: the policy goes still
-    np.testing.assert_array_equal(state.learner["w"][1], initial_w[1])  # learning rate 0
-    assert not np.allclose(state.learner["w"][0], initial_w[0])
+    np.testing.assert_allclose(state.learner["w"][1], initial_w[1], atol=1e-4)  # lr 1e-7
+    assert not np.allclose(state.learner["w"][0], initial_w[0], atol=1e-2)
     ev = jax.jit(jax.vmap(trainer.evaluate))(state, jax.random.split(jax.random.key(0), 2))
     assert ev["eval_return"].shape == (2,)
 

@@ -278,7 +278,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
         _fail("exploration_noise", c.exploration_noise, "accepted: a number >= 0")
     if c.replay_size < c.num_envs:
         _fail("replay_size", c.replay_size, f"accepted: at least num_envs={c.num_envs}")
-    if c.uvd.density_window > c.replay_size:
+    if c.learner == "uvd" and c.uvd.density_window > c.replay_size:  # (a view of uvd's buffer)
         _fail("uvd.density_window", c.uvd.density_window,
               f"accepted: at most replay_size={c.replay_size} (the window is a view of the buffer)")
     if c.batch_size > max(c.min_replay_size, 1):
@@ -320,7 +320,7 @@ def _validate_imitation(c: ml_collections.ConfigDict) -> None:
         value = v[field.split(".")[1]]
         if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
             _fail(field, value, "accepted: a positive integer")
-    if v.density_window > c.replay_size:
+    if c.learner == "vdi" and v.density_window > c.replay_size:  # (a view of vdi's buffer)
         _fail("vdi.density_window", v.density_window,
               f"accepted: at most replay_size={c.replay_size} (the window is a view of the buffer)")
     for field in ("flow_lr", "critic_output_divisor", "density_factor"):
