@@ -26,6 +26,8 @@ CHOICES = {
     "vdi.critic_loss": ("huber", "squared"),  # authors' code: smooth L1; paper: squared
     "vdi.offset_discount": ("gamma^N", "gamma"),  # code: ratio gamma^N; Algorithm 2: gamma
     "vdi.state_density_on": ("future", "state"),  # d trained on: code / Algorithm 2
+    "gail.discriminator_input": ("state", "state_action"),  # D(s) or D(s, a)
+    "gail.reward": ("positive", "negative", "logit"),  # -log(1 - D) | log D | log D - log(1 - D)
     "matmul_precision": ("default", "high", "highest", "bfloat16", "tensorfloat32", "float32",
                          "bfloat16_3x", "fastest"),
 }
@@ -131,6 +133,31 @@ def base_config() -> ml_collections.ConfigDict:
     c.vdi.exploration_decay_updates = 0  # after this many updates the behaviour sigma becomes
     c.vdi.exploration_decay_noise = 0.1  # ... this (0 = never; code 250_000, paper 25_000)
     c.vdi.normalization_rollouts = 10  # episodes of fresh noisy policies for the state range
+
+    # GAIL (vdx/agents/gail.py): PPO + GAE on the current train step's rollout (batch_size is the
+    # PPO minibatch, actor_lr the Adam lr of policy and value, critic_hidden the value net), the
+    # reward from a discriminator between agent and `demos` rows; state range as VDI's
+    # (vdi.normalization_rollouts). Defaults: common PPO settings, discriminator as OpenAI
+    # baselines' GAIL (100-100 tanh, Adam 3e-4, entropy bonus 1e-3, reward -log(1 - D)).
+    c.gail = ml_collections.ConfigDict()
+    c.gail.discriminator_input = "state"  # state | state_action
+    c.gail.reward = "positive"  # positive: -log(1 - D) | negative: log D | logit
+    c.gail.discriminator_hidden = (100, 100)
+    c.gail.discriminator_activation = "tanh"
+    c.gail.discriminator_lr = 3e-4
+    c.gail.discriminator_steps = 1  # Adam steps of D per iteration (baselines' d_step)
+    c.gail.discriminator_batch = 0  # agent rows (and as many demo rows) per D step; 0 = k * N
+    c.gail.discriminator_entropy = 1e-3  # weight of the Bernoulli entropy bonus (entcoeff)
+    c.gail.gradient_penalty = 0.0  # weight of (||grad D(x_hat)|| - 1)^2; 0 = off (DAC: 10)
+    c.gail.gae_lambda = 0.97
+    c.gail.clip = 0.2
+    c.gail.epochs = 10  # passes over the rollout per iteration (minibatches of batch_size)
+    c.gail.value_coef = 0.5
+    c.gail.entropy_coef = 0.0
+    c.gail.max_grad_norm = 0.5  # 0 = no clipping
+    c.gail.init_log_std = 0.0
+    c.gail.normalize_advantages = True
+    c.gail.obs_clip = 5.0  # normalised states clipped to [-obs_clip, obs_clip]
 
     # Evaluation and bookkeeping (the runner)
     c.eval_every = 10_000  # train steps between evaluations
@@ -291,6 +318,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     if c.uvd.spatial_smoothing < 0:
         _fail("uvd.spatial_smoothing", c.uvd.spatial_smoothing, "accepted: a number >= 0")
     _validate_imitation(c)
+    _validate_gail(c)
     from vdx.train import hyperparameter_fields
     sweepable = tuple(hyperparameter_fields(c.learner))
     for name, values in c.sweep.items():
@@ -333,6 +361,50 @@ def _validate_imitation(c: ml_collections.ConfigDict) -> None:
         _fail("vdi.temporal_smoothing", v.temporal_smoothing, "accepted: a number in [0, 1)")
     if not all(isinstance(h, int) and h > 0 for h in v.flow_hidden):
         _fail("vdi.flow_hidden", v.flow_hidden, "accepted: a tuple of positive layer widths")
+
+
+def _validate_gail(c: ml_collections.ConfigDict) -> None:
+    """The `gail` group, and for learner gail the rollout's split into PPO minibatches."""
+    g = c.gail
+    for field in ("discriminator_steps", "epochs"):
+        if not isinstance(g[field], int) or isinstance(g[field], bool) or g[field] <= 0:
+            _fail(f"gail.{field}", g[field], "accepted: a positive integer")
+    if not isinstance(g.discriminator_batch, int) or g.discriminator_batch < 0:
+        _fail("gail.discriminator_batch", g.discriminator_batch,
+              "accepted: an integer >= 0 (0 = the whole rollout)")
+    for field in ("discriminator_lr", "clip", "obs_clip"):
+        if not (_number(g[field]) and 0 < g[field] < math.inf):
+            _fail(f"gail.{field}", g[field], "accepted: a finite positive number")
+    for field in ("discriminator_entropy", "gradient_penalty", "value_coef", "entropy_coef",
+                  "max_grad_norm"):
+        if not (_number(g[field]) and 0 <= g[field] < math.inf):
+            _fail(f"gail.{field}", g[field], "accepted: a finite number >= 0")
+    if not (_number(g.gae_lambda) and 0.0 <= g.gae_lambda <= 1.0):
+        _fail("gail.gae_lambda", g.gae_lambda, "accepted: a number in [0, 1]")
+    if not (_number(g.init_log_std) and abs(g.init_log_std) < math.inf):
+        _fail("gail.init_log_std", g.init_log_std, "accepted: a finite number")
+    from vdx.networks import ACTIVATIONS
+    if g.discriminator_activation not in ACTIVATIONS:
+        _fail("gail.discriminator_activation", g.discriminator_activation,
+              f"accepted: {', '.join(ACTIVATIONS)}")
+    if c.learner != "gail":
+        return
+    steps = c.num_envs * c.env_steps_per_train_step
+    if steps % c.batch_size:
+        _fail("batch_size", c.batch_size,
+              f"accepted for learner gail: a divisor of num_envs * env_steps_per_train_step = "
+              f"{steps} (the PPO minibatch of the rollout)")
+    if c.updates_per_train_step != 1:
+        _fail("updates_per_train_step", c.updates_per_train_step,
+              "accepted for learner gail: 1 (one update is one GAIL iteration over the rollout; "
+              "passes: gail.epochs)")
+    if c.min_replay_size > steps:
+        _fail("min_replay_size", c.min_replay_size,
+              f"accepted for learner gail: at most num_envs * env_steps_per_train_step = {steps} "
+              f"(every train step's rollout is learned from)")
+    if c.random_action_steps:
+        _fail("random_action_steps", c.random_action_steps,
+              "accepted for learner gail: 0 (the policy's own samples are its behaviour)")
 
 
 VARIANTS = ("", "smoke")

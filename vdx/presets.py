@@ -264,3 +264,106 @@ def locomotion_expert(env_name: str) -> ml_collections.ConfigDict:
     c.eval_episodes = 8
     c.matmul_precision = "default"  # no exp(log F) targets here: TF32 is safe and faster
     return c
+
+
+# ================================================================================ GAIL
+def gail_settings(c: ml_collections.ConfigDict, num_envs: int, rollout_steps: int,
+                  minibatch: int) -> ml_collections.ConfigDict:
+    """The on-policy data path of learner gail: every train step is one rollout of
+    `rollout_steps` steps of `num_envs` envs and one GAIL iteration over it (PPO minibatches of
+    `minibatch`); the replay buffer is the smallest the trainer accepts (two episodes per env)."""
+    c.learner = "gail"
+    c.num_envs = num_envs
+    c.env_steps_per_train_step = rollout_steps
+    c.updates_per_train_step = 1
+    c.batch_size = minibatch
+    c.min_replay_size = num_envs * rollout_steps
+    c.random_action_steps = 0
+    c.actor_burnin = 0
+    c.optimizer = "adam"
+    return c
+
+
+def gail_smoke(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """After `config.smoke`: a rollout of 4 envs x 16 steps in minibatches of 32, 2 epochs."""
+    c = gail_settings(c, num_envs=4, rollout_steps=16, minibatch=32)
+    c.gail.epochs = 2
+    c.gail.discriminator_hidden = (32, 32)
+    c.num_train_steps = 20
+    c.eval_every = 10
+    return c
+
+
+def pointmass_gail() -> ml_collections.ConfigDict:
+    """GAIL on the point-mass path imitation (CPU, about a minute): the discriminator on the 15
+    demonstrated states of experiments/pointmass_vdi.py (every second one, no actions), 16 envs
+    x 30 steps (one episode each) per iteration, minibatches of 120, 10 epochs, Adam 1e-3,
+    64-64 tanh policy and value, log std -0.5, gamma 0.98, lambda 0.95, discriminator 64-64
+    Adam 1e-3 with 5 steps per iteration on 240 rows, reward -log(1 - D)."""
+    c = pointmass_imitation("gail")
+    c.name = "pointmass_gail"
+    c.demos.every = 2
+    c = gail_settings(c, num_envs=16, rollout_steps=30, minibatch=120)
+    c.num_train_steps = 150
+    c.replay_size = 16 * 60
+    c.actor_lr = 1e-3
+    c.actor_hidden = c.critic_hidden = (64, 64)
+    c.activation = "tanh"
+    g = c.gail
+    g.gae_lambda = 0.95
+    g.init_log_std = -0.5
+    g.discriminator_hidden = (64, 64)
+    g.discriminator_lr = 1e-3
+    g.discriminator_steps = 5
+    g.discriminator_batch = 240
+    c.eval_every = 50
+    c.eval_episodes = 10
+    return c
+
+
+# GAIL on the non-exploitable locomotion envs: the same env, demonstrations and selection as
+# LOCOMOTION_VDI; HalfCheetah's discriminator on (s, a) pairs as the authors' baselines GAIL,
+# Humanoid's on (s_{t+1}, a_t) through the previous-action observation (pairs of a
+# states+previous_action selection are not defined).
+LOCOMOTION_GAIL = {
+    "halfcheetah": dict(discriminator_input="state_action", num_train_steps=3_000),
+    "humanoid": dict(discriminator_input="state", num_train_steps=6_000),
+}
+
+
+def locomotion_gail(task: str) -> ml_collections.ConfigDict:
+    """GAIL with PPO in place of the authors' TRPO (OpenAI baselines run_mujoco defaults, spec
+    section 6: 16 workers x 1024 steps per iteration, gamma 0.995, lambda 0.97, policy 2 x 100
+    tanh, adversary 100-100 with entropy bonus 1e-3 and one Adam step of 3e-4 per iteration,
+    policy entropy 0): 256 envs x 64 steps = 16 384 steps per iteration (baselines' batch),
+    gamma 0.995, lambda 0.97, policy and value 2 x 100 tanh (log std 0 as baselines), PPO clip
+    0.2, 10 epochs of minibatches of 2048 (80 Adam steps of 3e-4, gradient norm 0.5) instead of
+    TRPO's KL-0.01 step with 5 value iterations, adversary 100-100 tanh, Adam 3e-4, entropy
+    1e-3, 4 steps per iteration on 4096 rows each (baselines: 1 full-batch step; more steps
+    keep D up with 10 PPO epochs), reward -log(1 - D). HalfCheetah 3000 iterations (49M env
+    steps), Humanoid 6000 (98M); the authors' baselines runs took >= 75M / 150M."""
+    if task not in LOCOMOTION_GAIL:
+        raise ValueError(f"locomotion task={task!r}; accepted: {', '.join(LOCOMOTION_GAIL)}")
+    t = LOCOMOTION_GAIL[task]
+    c = locomotion_vdi(task)  # env, demonstrations, selection, state normalisation, evaluation
+    c.name = f"{task}_gail"
+    c = gail_settings(c, num_envs=256, rollout_steps=64, minibatch=2048)
+    c.replay_size = 256 * 2 * 1000  # the smallest buffer of 1000-step episodes (unused by gail)
+    c.num_train_steps = t["num_train_steps"]
+    c.actor_lr = 3e-4
+    c.actor_hidden = c.critic_hidden = (100, 100)
+    c.activation = "tanh"
+    c.exploration_noise = 0.3  # only the state-range rollouts of vdi.normalization_rollouts
+    g = c.gail
+    g.discriminator_input = t["discriminator_input"]
+    g.gae_lambda = 0.97
+    g.epochs = 10
+    g.discriminator_hidden = (100, 100)
+    g.discriminator_lr = 3e-4
+    g.discriminator_steps = 4
+    g.discriminator_batch = 4096
+    g.discriminator_entropy = 1e-3
+    c.eval_every = 100  # iterations: 1.6M env steps
+    c.eval_episodes = 10
+    c.matmul_precision = "default"  # no exp(log F) here
+    return c

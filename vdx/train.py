@@ -17,7 +17,9 @@ Data path of one train_step (all on the device):
   rollout k steps of N envs (the learner's behaviour policy + Gaussian noise, automatic full
   resets) -> buffer.add (a `Transition` per env; the recent window is a view of the buffer)
   -> u updates, each `learner.update(learner_state, draw, keys, update_index)`, where `draw`
-  samples the batches the learner declared (`learner.samples`).
+  samples the batches the learner declared (`learner.samples`); an on-policy learner declares
+  `Sample(rollout=True)` and gets this train step's k x N steps (`Rollout`: time-major, done
+  flags, its own behaviour policy's extras, `Learner.behaviour`) instead of replay samples.
 The trainer knows nothing of a learner but the `Learner` interface (vdx/agents/base.py).
 A seed whose declared losses or parameters turn non-finite is frozen: its learner state stops
 changing and `diverged`, `diverged_iteration` and `diverged_loss` record when and which loss.
@@ -36,7 +38,7 @@ from flax import struct
 
 import envs
 from vdx import agents, buffers
-from vdx.agents.base import Learner, Transition
+from vdx.agents.base import Learner, Rollout, Transition
 
 # Sweepable hyper-parameters the trainer itself owns (name -> config field of the default).
 TRAINER_HYPERPARAMETERS = {"exploration_noise": "exploration_noise"}
@@ -148,6 +150,15 @@ class Trainer:
         leading batch axes."""
         return self.learner.act(state.learner, obs, goal, False)
 
+    def _behaviour(self, state: TrainState, env_state: envs.State, key: jax.Array):
+        """(action, extras): the learner's own behaviour policy where it has one
+        (`Learner.behaviour`), else `_behaviour_action` (no extras)."""
+        if self.learner.behaviour is not None:
+            action, extras = self.learner.behaviour(state.learner, env_state.obs,
+                                                    env_state.desired_goal, key)
+            return jnp.clip(action, -1.0, 1.0), extras
+        return self._behaviour_action(state, env_state, key), {}
+
     def _behaviour_action(self, state: TrainState, env_state: envs.State, key: jax.Array):
         c = self.config
         action = self.learner.act(state.learner, env_state.obs, env_state.desired_goal, True)
@@ -164,14 +175,15 @@ class Trainer:
         return action
 
     # ---------------------------------------------------------------- rollout
-    def _rollout(self, state: TrainState) -> tuple[TrainState, dict]:
+    def _rollout(self, state: TrainState) -> tuple[TrainState, dict, Rollout | None]:
         env = self.env
         step = jax.vmap(functools.partial(envs.step_with_auto_reset, env))
+        keep = self.learner.uses_rollout  # the steps are handed to the updates as well
 
         def one_step(carry, _):
             env_state, buffer, key = carry
             key, action_key = jax.random.split(key)
-            action = self._behaviour_action(state, env_state, action_key)
+            action, extras = self._behaviour(state, env_state, action_key)
             nxt = step(env_state, action)
             transition = Transition(obs=env_state.obs, desired_goal=env_state.desired_goal,
                                     action=action, reward=nxt.reward, terminated=nxt.terminated,
@@ -179,21 +191,27 @@ class Trainer:
                                     next_achieved_goal=nxt.next_achieved_goal)
             buffer = buffers.add(buffer, transition, nxt.done)
             stats = (nxt.done, nxt.done * nxt.success, nxt.reward)
+            if keep:
+                stats = (*stats, Rollout(transitions=transition, done=nxt.done, extras=extras))
             return (nxt, buffer, key), stats
 
-        (env_state, buffer, key), (done, final_success, reward) = jax.lax.scan(
+        (env_state, buffer, key), (done, final_success, reward, *rollout) = jax.lax.scan(
             one_step, (state.env_state, state.buffer, state.key), None,
             length=self.config.env_steps_per_train_step)
         episodes = jnp.sum(done)
         metrics = {"train_reward": jnp.mean(reward), "train_episodes": episodes,
                    "train_final_success": jnp.sum(final_success) / jnp.maximum(episodes, 1.0)}
-        return state.replace(env_state=env_state, buffer=buffer, key=key), metrics
+        return (state.replace(env_state=env_state, buffer=buffer, key=key), metrics,
+                rollout[0] if keep else None)
 
     # ---------------------------------------------------------------- updates
-    def _draw(self, buffer: buffers.ReplayBuffer):
-        """`draw(name, key)`: samples the batch `name` that the learner declared."""
+    def _draw(self, buffer: buffers.ReplayBuffer, rollout: Rollout | None = None):
+        """`draw(name, key)`: samples the batch `name` that the learner declared (a rollout
+        sample: this train step's `Rollout`, the key unused)."""
         def draw(name: str, key: jax.Array):
             spec = self.learner.samples[name]
+            if spec.rollout:
+                return rollout
             if spec.future:
                 return buffers.sample_future(buffer, key, spec.batch_size, gamma=spec.gamma,
                                              max_offset=spec.max_offset,
@@ -201,19 +219,22 @@ class Trainer:
             return buffers.sample_transitions(buffer, key, spec.batch_size, window=spec.window)
         return draw
 
-    def _update(self, state: TrainState, _) -> tuple[TrainState, dict]:
+    def _update(self, state: TrainState, _, rollout: Rollout | None = None
+                ) -> tuple[TrainState, dict]:
         key, *update_keys = jax.random.split(state.key, 1 + self.learner.num_update_keys)
-        learner_state, metrics = self.learner.update(state.learner, self._draw(state.buffer),
+        learner_state, metrics = self.learner.update(state.learner,
+                                                     self._draw(state.buffer, rollout),
                                                      tuple(update_keys), state.updates)
         return state.replace(learner=learner_state, key=key, updates=state.updates + 1), metrics
 
-    def _updates(self, state: TrainState) -> tuple[TrainState, dict]:
+    def _updates(self, state: TrainState, rollout: Rollout | None = None
+                 ) -> tuple[TrainState, dict]:
         """u gradient updates, once the buffer holds min_replay_size transitions."""
         c = self.config
 
         def run(state):
-            state, metrics = jax.lax.scan(self._update, state, None,
-                                          length=c.updates_per_train_step)
+            state, metrics = jax.lax.scan(functools.partial(self._update, rollout=rollout),
+                                          state, None, length=c.updates_per_train_step)
             return state, self.learner.summarize(metrics)
 
         def skip(state):
@@ -228,9 +249,9 @@ class Trainer:
     def train_step(self, state: TrainState) -> tuple[TrainState, dict]:
         """k env steps for each of N envs, buffer insertion, then u gradient updates."""
         self.trace_counts["train_step"] = self.trace_counts.get("train_step", 0) + 1
-        state, rollout_metrics = self._rollout(state)
+        state, rollout_metrics, rollout = self._rollout(state)
         before = state
-        state, update_metrics = self._updates(state)
+        state, update_metrics = self._updates(state, rollout)
         state = self._freeze_if_diverged(before, state, update_metrics)
         state = state.replace(iteration=state.iteration + 1)
         action = self.act(state, state.env_state.obs, state.env_state.desired_goal)

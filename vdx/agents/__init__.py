@@ -4,10 +4,10 @@ A learner module exports `HYPERPARAMETERS` (sweepable name -> config field of it
 `make(config, env) -> vdx.agents.base.Learner` (see `vdx/agents/base.py` for the interface).
 Adding a learner is one new module plus one entry here.
 """
-from vdx.agents import bc, her, td3, uvd, vdi
+from vdx.agents import bc, gail, her, td3, uvd, vdi
 from vdx.agents.base import Learner, Sample, Transition
 
-LEARNERS = {"td3": td3, "her": her, "uvd": uvd, "vdi": vdi, "bc": bc}
+LEARNERS = {"td3": td3, "her": her, "uvd": uvd, "vdi": vdi, "bc": bc, "gail": gail}
 
 __all__ = ["LEARNERS", "Learner", "Sample", "Transition", "make"]
 

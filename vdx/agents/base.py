@@ -27,6 +27,15 @@ the `Learner` fields below and never branches on a learner's name.
 - `summarize(metrics stacked over the updates of one train step) -> dict of scalars`.
 - optional `exploration_noise(sigma, updates) -> sigma`: the behaviour noise after `updates`
   gradient updates, given the configured (sweepable) sigma (a schedule; None: sigma throughout).
+- optional `behaviour(learner_state, obs, goal, key) -> (action, extras)`: the learner's own
+  stochastic behaviour policy (an on-policy learner needs the probability of what it did). When
+  set, the trainer acts with it instead of `act(..., behaviour=True)` + its Gaussian noise
+  (exploration_noise, its schedule and random_action_steps do not apply); `extras` (a pytree of
+  per-env arrays, e.g. the log-probability, the value, the unclipped sample) is recorded in the
+  rollout beside the transition.
+- a `Sample(rollout=True)` batch is not drawn from the buffer: it is the rollout of the current
+  train step, a `Rollout` of every env's k steps, time-major (k, N), with done flags and the
+  behaviour extras (the on-policy shape: PPO/GAIL). `draw(name, key)` returns it whatever the key.
 - optional `evaluate(learner_state, episodes) -> dict of scalars`: extra evaluation metrics from
   the trainer's deterministic evaluation episodes, `episodes` = {"obs": (E, T+1, D) the
   observations visited (the first one and after every step), "mask": (E, T+1) 1 where the episode
@@ -74,6 +83,18 @@ class Sample:
     max_offset: int | None = None
     window: int | None = None
     gamma: float = 0.98
+    rollout: bool = False  # the current train step's `Rollout` instead of replay samples
+
+
+@struct.dataclass
+class Rollout:
+    """The k env steps of all N envs of one train step, time-major, as the behaviour policy took
+    them (what a `Sample(rollout=True)` draw returns; the learner state that acted is the one
+    `update` receives first in that train step)."""
+
+    transitions: Transition  # (k, N, ...); next_obs is the true successor (never post-reset)
+    done: jax.Array  # (k, N) 1.0 where the episode ended with the step (terminated or time limit)
+    extras: Any  # (k, N, ...) what `Learner.behaviour` returned beside the action ({} if none)
 
 
 def mean_metrics(metrics: Mapping[str, jax.Array]) -> dict:
@@ -94,3 +115,9 @@ class Learner:
     num_update_keys: int = 3
     exploration_noise: Callable[[jax.Array, jax.Array], jax.Array] | None = None
     evaluate: Callable[[Any, Mapping[str, jax.Array]], dict] | None = None
+    behaviour: Callable[[Any, jax.Array, jax.Array, jax.Array], tuple] | None = None
+
+    @property
+    def uses_rollout(self) -> bool:
+        """Whether a declared sample is the current train step's rollout (on-policy)."""
+        return any(s.rollout for s in self.samples.values())
