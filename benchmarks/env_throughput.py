@@ -261,7 +261,8 @@ def main(argv=None):
                    help="env specs: NAME, NAME:k=v,k=v or brax:NAME (default: the suite)")
     p.add_argument("--suite", choices=sorted(SUITES), default="fetch")
     p.add_argument("--out-dir", default=None,
-                   help="write the JSON as OUT_DIR/env_throughput_<suite>.json (overrides --json)")
+                   help="write the JSON as OUT_DIR/env_throughput_<suite, or custom with --envs>"
+                        ".json (overrides --json)")
     p.add_argument("--time-budget", type=float, default=None,
                    help="seconds after which envs not yet timed are skipped (recorded)")
     p.add_argument("--no-latency", action="store_true",
@@ -275,7 +276,8 @@ def main(argv=None):
     names = args.envs or SUITES[args.suite]
     if args.out_dir:
         os.makedirs(args.out_dir, exist_ok=True)
-        args.json = os.path.join(args.out_dir, f"env_throughput_{args.suite}.json")
+        label = "custom" if args.envs else args.suite
+        args.json = os.path.join(args.out_dir, f"env_throughput_{label}.json")
     settings = {k: _value(v) for k, v in (s.split("=", 1) for s in args.set)}
 
     dev = jax.devices()[0]
@@ -307,7 +309,10 @@ def main(argv=None):
         print(f"{r['env']:22s} {r['batch']:6d} {r['mode']:>20s} {r['env_steps_per_s']:12.0f} "
               f"{r['ms_per_step']:9.3f}")
     write(results)
-    print(f"wrote {args.json}")
+    print(f"wrote {args.json}", flush=True)
+    if args.time_budget is not None:
+        # Do not wait for compiles still running in the pool's threads (skipped envs).
+        os._exit(0)
 
 
 if __name__ == "__main__":
