@@ -22,10 +22,19 @@ def _env_name(path: str) -> str:
     return cli.parse_args(["--config", os.path.join(REPO, path)])[0].env_name
 
 
-# MJX smoke runs take ~1-2 min each on a 2-core CPU (compilation): marked slow, still run by
-# default (deselect with -m "not slow")
-SMOKE = [pytest.param(p, marks=pytest.mark.slow) if _env_name(p).startswith("Fetch") else p
-         for p in CONFIGS]
+def _smoke_marks(path: str) -> list:
+    """MJX smoke runs take ~1-4 min each on a 2-core CPU (compilation): marked slow, still run by
+    the CI command (deselect with -m "not slow"). Humanoid's take longer (its MJX step compiles
+    for minutes): marked heavy, outside the CI command; run them with -m heavy."""
+    env = _env_name(path)
+    if env.startswith("Humanoid"):
+        return [pytest.mark.heavy]
+    if env.startswith(("Fetch", "HalfCheetah", "Hopper", "Walker2d", "Ant")):
+        return [pytest.mark.slow]
+    return []
+
+
+SMOKE = [pytest.param(p, marks=_smoke_marks(p)) for p in CONFIGS]
 
 
 @pytest.mark.parametrize("path", CONFIGS)
