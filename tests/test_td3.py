@@ -76,24 +76,100 @@ def test_target_policy_noise_is_clipped_and_action_bounded():
     np.testing.assert_allclose(a0[:, 0], np.tanh(S2[:, 0]), rtol=1e-6)
 
 
-@pytest.mark.parametrize("policy_delay", [1, 2, 3])
-def test_actor_and_targets_update_exactly_every_policy_delay_steps(policy_delay):
-    ac = linear_actor_critic(policy_delay=policy_delay)
+def _kernel(tree):
+    return np.asarray(jax.tree.leaves(tree)[-1])
+
+
+@pytest.mark.parametrize("policy_delay,target_delay,actor,targets", [
+    (1, 1, [1, 1, 1, 1, 1, 1], [1, 1, 1, 1, 1, 1]),
+    (2, 2, [1, 0, 1, 0, 1, 0], [1, 0, 1, 0, 1, 0]),  # vdx's base default (Fujimoto's TD3)
+    (3, 3, [1, 0, 0, 1, 0, 0], [1, 0, 0, 1, 0, 0]),
+    (1, 2, [1, 1, 1, 1, 1, 1], [1, 0, 1, 0, 1, 0]),  # the authors' Fetch code (presets.fetch)
+])
+def test_actor_and_targets_follow_their_own_delays(policy_delay, target_delay, actor, targets):
+    """Update i steps the actor iff i % policy_delay == 0 and the target actor and critics
+    iff i % target_delay == 0, each target exactly (1 - tau) theta' + tau theta (tau 0.5)."""
+    ac = td3.ActorCritic(**{**linear_actor_critic().__dict__, "policy_delay": policy_delay,
+                            "target_delay": target_delay})
     params = hand_params(ac)
     y = td_target(ac, params, R, S2, TERM, jax.random.key(1))
     update = jax.jit(lambda p, i: td3.update(ac, p, S, A, y, i, jnp.bool_(True)))
-    pattern = []
+    got_actor, got_targets = [], []
     for i in range(6):
         new, metrics = update(params, jnp.int32(i))
-        actor_changed = not np.allclose(new.actor["MLP_0"]["Dense_0"]["kernel"],
-                                        params.actor["MLP_0"]["Dense_0"]["kernel"])
-        target_changed = not np.allclose(
-            new.target_critic["VmapCritic_0"]["MLP_0"]["Dense_0"]["kernel"],
-            params.target_critic["VmapCritic_0"]["MLP_0"]["Dense_0"]["kernel"])
-        assert actor_changed == bool(metrics["actor_updated"]) == target_changed
-        pattern.append(actor_changed)
+        stepped = not np.allclose(_kernel(new.actor), _kernel(params.actor))
+        assert stepped == bool(metrics["actor_updated"])
+        target_actor_moved = not np.allclose(_kernel(new.target_actor), _kernel(params.target_actor))
+        target_critic_moved = not np.allclose(_kernel(new.target_critic),
+                                              _kernel(params.target_critic))
+        assert target_actor_moved == target_critic_moved
+        if target_critic_moved:  # Polyak with the updated online networks
+            np.testing.assert_allclose(_kernel(new.target_actor), 0.5 * _kernel(params.target_actor)
+                                       + 0.5 * _kernel(new.actor), rtol=1e-6)
+            np.testing.assert_allclose(_kernel(new.target_critic),
+                                       0.5 * _kernel(params.target_critic)
+                                       + 0.5 * _kernel(new.critic), rtol=1e-6)
+        got_actor.append(int(stepped))
+        got_targets.append(int(target_critic_moved))
         params = new
-    assert pattern == [i % policy_delay == 0 for i in range(6)]
+    assert got_actor == actor and got_targets == targets
+
+
+def test_authors_schedule_during_burn_in_moves_only_the_critic_target():
+    """policy_delay 1, target_delay 2 with the actor burning in: actor and target actor fixed,
+    the target critics step at updates 0, 2, 4."""
+    ac = td3.ActorCritic(**{**linear_actor_critic().__dict__, "policy_delay": 1,
+                            "target_delay": 2})
+    params = hand_params(ac)
+    y = td_target(ac, params, R, S2, TERM, jax.random.key(1))
+    moved = []
+    for i in range(4):
+        new, metrics = td3.update(ac, params, S, A, y, jnp.int32(i), jnp.bool_(False))
+        assert float(metrics["actor_updated"]) == 0.0
+        np.testing.assert_array_equal(_kernel(new.actor), _kernel(params.actor))
+        np.testing.assert_array_equal(_kernel(new.target_actor), _kernel(params.target_actor))
+        moved.append(not np.allclose(_kernel(new.target_critic), _kernel(params.target_critic)))
+        params = new
+    assert moved == [True, False, True, False]
+
+
+def test_torch_rmsprop_step_matches_hand_computation_and_differs_from_optax_default():
+    """torch.optim.RMSprop(alpha 0.99, eps 1e-8, weight_decay wd): g <- g + wd p,
+    v <- 0.99 v + 0.01 g^2, p <- p - lr g / (sqrt(v) + eps); optax's default: / sqrt(v + eps)."""
+    lr, wd = 1e-2, 1e-5
+    c = np.array([3e-4, -2e-5, 1.0], np.float64)  # loss = c . p: gradient c (small entries)
+    p0 = np.array([0.5, -1.0, 2.0], np.float64)
+
+    def run(name, steps=3):
+        opt = optim.make_optimizer(name, lr, weight_decay=wd)
+        p, state = jnp.asarray(p0, jnp.float32), None
+        state = opt.init(p)
+        out = []
+        for _ in range(steps):
+            p, state, _, _ = optim.gradient_step(
+                lambda q: (jnp.sum(jnp.asarray(c, jnp.float32) * q), None), p, state, opt)
+            out.append(np.asarray(p, np.float64))
+        return out
+
+    def hand(eps_in_sqrt, steps=3):
+        p, v, out = p0.copy(), np.zeros(3), []
+        for _ in range(steps):
+            g = c + wd * p
+            v = 0.99 * v + 0.01 * g ** 2
+            p = p - lr * g / (np.sqrt(v + 1e-8) if eps_in_sqrt else np.sqrt(v) + 1e-8)
+            out.append(p.copy())
+        return out
+
+    for got, want in zip(run("rmsprop_torch"), hand(eps_in_sqrt=False)):
+        np.testing.assert_allclose(got, want, rtol=1e-5)
+    for got, want in zip(run("rmsprop"), hand(eps_in_sqrt=True)):
+        np.testing.assert_allclose(got, want, rtol=1e-5)
+    # first step by hand: torch moves every coordinate by lr |g| / (0.1 |g| + 1e-8) ~ 0.1
+    # whatever |g|; optax's default moves the small one (g = -2e-5 - wd = -3e-5) by
+    # lr * 3e-5 / sqrt(9e-12 + 1e-8) ~ 0.003, 33 times less
+    first_torch, first_optax = run("rmsprop_torch", 1)[0], run("rmsprop", 1)[0]
+    np.testing.assert_allclose(np.abs(first_torch - p0), 0.1, rtol=5e-3)
+    assert abs(first_optax[1] - p0[1]) == pytest.approx(lr * 3e-5 / np.sqrt(9e-12 + 1e-8), rel=1e-3)
 
 
 def test_actor_burnin_keeps_actor_fixed_but_critic_target_moves():
@@ -108,7 +184,7 @@ def test_actor_burnin_keeps_actor_fixed_but_critic_target_moves():
                            params.target_critic["VmapCritic_0"]["MLP_0"]["Dense_0"]["kernel"])
 
 
-@pytest.mark.parametrize("optimizer", ["adam", "rmsprop"])
+@pytest.mark.parametrize("optimizer", ["adam", "rmsprop", "rmsprop_torch"])
 def test_learning_rate_is_a_leaf_of_the_optimiser_state(optimizer):
     ac = linear_actor_critic(optimizer=optimizer)
     params = hand_params(ac)
@@ -123,7 +199,7 @@ def test_learning_rate_is_a_leaf_of_the_optimiser_state(optimizer):
 
 
 def test_unknown_optimizer_and_activation_and_output_are_rejected():
-    with pytest.raises(ValueError, match="optimizer='sgd'.*adam, rmsprop"):
+    with pytest.raises(ValueError, match="optimizer='sgd'.*adam, rmsprop, rmsprop_torch"):
         optim.make_optimizer("sgd", 1e-3)
     with pytest.raises(ValueError, match="activation='sigmoid'"):
         networks.activation("sigmoid")

@@ -18,7 +18,12 @@ import ml_collections
 # `vdx.agents.LEARNERS`; the sweepable names are each learner's `HYPERPARAMETERS` plus the
 # trainer's (`vdx.train.hyperparameter_fields`).
 CHOICES = {
-    "optimizer": ("adam", "rmsprop"),
+    # rmsprop: optax's, eps inside the square root; rmsprop_torch: torch's (the authors' code),
+    # g / (sqrt(nu) + eps) (vdx/optim.py)
+    "optimizer": ("adam", "rmsprop", "rmsprop_torch"),
+    "eval_policy": ("online", "target"),  # the evaluated actor: mu / mu' (the authors' code)
+    "observation_normalizer": ("", "fetch_slide"),  # network inputs: raw / the authors' Slide one
+    "her.reward": ("recomputed", "future_achieved"),  # standard HER / the authors' (agents/her.py)
     "critic_output": ("", "linear", "tanh"),  # "" = the learner's default
     "her.strategy": ("future", "final"),
     "uvd.offset_distribution": ("uniform", "geometric"),
@@ -62,11 +67,12 @@ def base_config() -> ml_collections.ConfigDict:
     # TD3
     c.gamma = 0.98
     c.tau = 0.01
-    c.policy_delay = 2
+    c.policy_delay = 2  # an actor step every this many updates (after the burn-in)
+    c.target_delay = 2  # Polyak steps of the target actor and critics every this many updates
     c.target_noise = 0.0
     c.target_noise_clip = 0.5
     c.actor_burnin = 10_000  # gradient updates before the actor starts learning
-    c.optimizer = "rmsprop"  # adam | rmsprop (the authors' code: RMSprop)
+    c.optimizer = "rmsprop"  # adam | rmsprop | rmsprop_torch (the authors' code: torch RMSprop)
     c.actor_lr = 8e-4
     c.critic_lr = 8e-4
     c.actor_hidden = (400, 400)
@@ -74,12 +80,14 @@ def base_config() -> ml_collections.ConfigDict:
     c.activation = "leaky_relu"
     c.critic_output = ""  # "" = the learner's CRITIC_OUTPUT: tanh for td3/her, linear for uvd
     c.critic_output_scale = 50.0
-    c.shuffle_goals = False  # permute goals within each critic batch (authors' Slide)
+    c.eval_policy = "online"  # online | target: the actor evaluated (and rendered)
+    c.observation_normalizer = ""  # "" | fetch_slide: how observations and goals enter networks
 
     # HER
     c.her = ml_collections.ConfigDict()
     c.her.strategy = "future"  # future | final
-    c.her.relabel_probability = 0.8
+    c.her.relabel_probability = 0.8  # (the authors' Fetch code: 1 - 1/her_k = 0.75)
+    c.her.reward = "recomputed"  # recomputed (standard HER) | future_achieved (the authors')
 
     # UVD
     c.uvd = ml_collections.ConfigDict()
@@ -96,6 +104,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.uvd.average_logits = False
     c.uvd.spatial_smoothing = 0.0  # std of Gaussian noise on the density target
     c.uvd.temporal_smoothing = 0.0
+    c.uvd.shuffle_goals = False  # permute goals within each critic batch (authors' UVD on Slide)
 
     # Demonstrations (vdx/demos.py) of the imitation learners (vdi, bc): which file, and which of
     # its states (trajectory indices, () = all; every `every`-th step from `offset`; "states" s_t
@@ -278,7 +287,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
             _fail(field, value, f"accepted: {', '.join(repr(a) if not a else a for a in accepted)}"
                                 f"{nearest(str(value), accepted)}")
     for field in ("num_seeds", "num_envs", "env_steps_per_train_step", "updates_per_train_step",
-                  "num_train_steps", "replay_size", "batch_size", "policy_delay", "eval_every",
+                  "num_train_steps", "replay_size", "batch_size", "policy_delay", "target_delay",
+                  "eval_every",
                   "eval_episodes", "keep_checkpoints", "uvd.density_window", "uvd.flow_layers"):
         value = c[field] if "." not in field else c[field.split(".")[0]][field.split(".")[1]]
         if not isinstance(value, int) or isinstance(value, bool) or value <= 0:

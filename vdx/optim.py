@@ -21,14 +21,21 @@ def make_optimizer(name: str, learning_rate: float | jax.Array, weight_decay: fl
     """Adam or RMSprop whose learning rate lives in the optimiser state (a sweepable leaf).
 
     RMSprop follows torch's defaults (decay 0.99, eps 1e-8) as the authors used torch; weight
-    decay is L2 added to the gradient (torch's `weight_decay`)."""
+    decay is L2 added to the gradient (torch's `weight_decay`). "rmsprop" is optax's, whose
+    default puts eps inside the square root, g / sqrt(nu + eps); "rmsprop_torch" is torch's
+    `RMSprop`, g / (sqrt(nu) + eps) (optax's `eps_in_sqrt=False`), nu_0 = 0 in both. They
+    differ where nu is not >> eps = 1e-8 (RMS gradients below ~1e-3): at nu = 1e-8 optax's
+    step is 1/sqrt(2) of torch's, and as nu -> 0 it shrinks to g / 1e-4 (torch: g / sqrt(nu))."""
     if name not in CHOICES["optimizer"]:
         raise ValueError(f"optimizer={name!r} is not known; accepted: "
                          f"{', '.join(CHOICES['optimizer'])}")
 
     def build(learning_rate):
-        base = (optax.adam(learning_rate) if name == "adam"
-                else optax.rmsprop(learning_rate, decay=0.99, eps=1e-8))
+        if name == "adam":
+            base = optax.adam(learning_rate)
+        else:
+            base = optax.rmsprop(learning_rate, decay=0.99, eps=1e-8,
+                                 eps_in_sqrt=name == "rmsprop")
         if weight_decay:
             return optax.chain(optax.add_decayed_weights(weight_decay), base)
         return base

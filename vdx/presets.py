@@ -199,30 +199,52 @@ def cliffwalk(learner: str, slip: float = 0.25) -> ml_collections.ConfigDict:
     return c
 
 
-# Fetch tasks: env name, flow layers (the authors' num_bijectors), shuffle_goals.
+# Fetch tasks: env name, flow layers (the authors' num_bijectors), uvd.shuffle_goals, learning
+# rate of every learner's actor and critic, uvd.reward_factor, observation normaliser. The
+# authors' json keys win over their config functions' defaults (../shared/docs/
+# authors-protocol-audit.md): the small-goal json has no learning rates (fetch_{td3,her,uvd}.py
+# default 2e-4), the Slide jsons no reward_factor (fetch_uvd.py default 0.1); FetchSlide-v1 gets
+# their SlideNormalizer (fetch.py:72-73) with and without action noise.
 FETCH_TASKS = {
-    "push": ("FetchPush", 6, False),
-    "slide": ("FetchSlide", 5, True),
-    "slide_noise": ("FetchSlide-noise", 5, False),
-    "push_small_goal": ("FetchPush-small-goal", 10, False),
+    "push": ("FetchPush", 6, False, 8e-4, 0.02, ""),
+    "slide": ("FetchSlide", 5, True, 8e-4, 0.1, "fetch_slide"),
+    "slide_noise": ("FetchSlide-noise", 5, False, 8e-4, 0.1, "fetch_slide"),
+    "push_small_goal": ("FetchPush-small-goal", 10, False, 2e-4, 0.02, ""),
 }
 
 
 def fetch(task: str, learner: str) -> ml_collections.ConfigDict:
-    """The authors' Fetch settings (reference protocol; their json configs): gamma 0.98, batch 512,
-    replay 1.5M, density window 50k, 4-step truncation with uniform offsets, reward factor 0.02,
-    RMSprop lr 8e-4 (policy, critic) and 2e-4 (flow, weight decay 1e-5), Polyak 0.01, exploration
-    sigma 0.1, no target noise, 10k actor burn-in, 1k warm-up, 400-400 leaky-ReLU networks,
-    300-300 coupling conditioners, at most one env step per gradient update, 2M iterations,
-    evaluation every 10k iterations on 50 episodes."""
+    """The authors' Fetch settings (their code: json configs, config functions and agents; the
+    corrections of issue 16, sources in docs/design.md "Deviations from the authors' code"):
+    gamma 0.98, batch 512, replay 1.5M, density window 50k, 4-step truncation with uniform
+    offsets, torch's RMSprop (eps outside the square root) with lr 8e-4 (policy, critic; 2e-4 on
+    small-goal Push) and 2e-4 (flow, weight decay 1e-5), reward factor 0.02 (0.1 on Slide and
+    Slide+noise), an actor step every update after a 10k-update burn-in and the Polyak steps
+    (tau 0.01) of the target actor and critics every second update, exploration sigma 0.1 around
+    the target actor, no target noise, 1k warm-up, 400-400 leaky-ReLU actor, 500-500 critics (the
+    code; the paper's Table 1 says 400-400: --config.critic_hidden='(400, 400)'), 300-300
+    coupling conditioners, HER relabelling p = 0.75 (1 - 1/her_k) with the authors' reward
+    (`her.reward=future_achieved`; standard HER: `recomputed`), goal shuffling for UVD on Slide,
+    the Slide observation normaliser, evaluation of the target actor mu' (their behaviour
+    policy's mean) on 50 episodes every 10k iterations, 2M iterations, at most one env step per
+    gradient update."""
     if task not in FETCH_TASKS:
         raise ValueError(f"fetch task={task!r}; accepted: {', '.join(FETCH_TASKS)}")
-    env_name, flow_layers, shuffle_goals = FETCH_TASKS[task]
+    env_name, flow_layers, shuffle_goals, lr, reward_factor, normalizer = FETCH_TASKS[task]
     c = _learner_defaults(base_config(), learner)
     c.name = f"fetch_{task}_{learner}"
     c.env_name = env_name
     c.uvd.flow_layers = flow_layers
-    c.shuffle_goals = shuffle_goals
+    c.uvd.shuffle_goals = shuffle_goals  # (ignored by td3 and her, as in the authors' code)
+    c.actor_lr = c.critic_lr = lr
+    c.uvd.reward_factor = reward_factor
+    c.observation_normalizer = normalizer
+    c.optimizer = "rmsprop_torch"
+    c.policy_delay, c.target_delay = 1, 2
+    c.critic_hidden = (500, 500)
+    c.her.relabel_probability = 1.0 - 1.0 / 4  # her_k = 4
+    c.her.reward = "future_achieved"
+    c.eval_policy = "target"
     c.num_train_steps = 2_000_000
     c.eval_every = 10_000
     c.eval_episodes = 50

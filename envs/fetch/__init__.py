@@ -9,7 +9,8 @@ Registered names (`envs.make(name, **settings)`; settings: see `FetchEnv.__init_
 import math
 
 from envs.core import register
-from envs.fetch.base import FetchEnv, FetchPush, FetchReach, FetchSlide, mat2euler, quat_to_mat
+from envs.fetch.base import (FetchEnv, FetchPush, FetchReach, FetchSlide, mat2euler, quat_to_mat,
+                             slide_normalize)
 
 
 def push_small_goal(**kwargs) -> FetchPush:
@@ -28,4 +29,5 @@ register("FetchSlide", FetchSlide)
 register("FetchPush-small-goal", push_small_goal)
 register("FetchSlide-noise", slide_noise)
 
-__all__ = ["FetchEnv", "FetchReach", "FetchPush", "FetchSlide", "mat2euler", "quat_to_mat"]
+__all__ = ["FetchEnv", "FetchReach", "FetchPush", "FetchSlide", "mat2euler", "quat_to_mat",
+           "slide_normalize"]

@@ -82,6 +82,30 @@ def _first_valid(valid: jax.Array, values: jax.Array) -> jax.Array:
     return values[idx]
 
 
+# The authors' SlideNormalizer (their paper_experiments/experiments/hindsight/fetch.py:41-61,
+# applied on FetchSlide-v1 with and without action noise, for every learner; "slightly improves
+# performance (~0.1)"): positions shifted by -(0.75, 0.5, 0.45) and scaled by (1/1.25, 1/0.5,
+# 1/0.45) (gripper and object position; the relative position scaled only), rotations by 1/pi,
+# linear velocities (object, gripper; already * dt) by 1/0.08, finger velocities by 1/0.025;
+# finger positions and angular velocities unchanged. Goals: the position transform. vdx stores
+# raw values and applies it where networks read observations and goals (vdx/agents/td3.py), so
+# rewards and success stay in world coordinates as the authors' denormalised compute_reward.
+SLIDE_POSITION_SHIFT = (-0.75, -0.5, -0.45)
+SLIDE_POSITION_SCALE = (1 / 1.25, 1 / 0.5, 1 / 0.45)
+SLIDE_OBSERVATION_SCALE = (SLIDE_POSITION_SCALE * 3 + (1.0, 1.0) + (1 / math.pi,) * 3
+                           + (1 / 0.08,) * 3 + (1.0,) * 3 + (1 / 0.08,) * 3 + (1 / 0.025,) * 2)
+
+
+def slide_normalize(obs: jax.Array, goal: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(obs, goal) of a Fetch object task (25-D obs, 3-D goal) in the authors' Slide
+    coordinates; leading batch axes allowed."""
+    shift = jnp.asarray(SLIDE_POSITION_SHIFT * 2 + (0.0,) * 19, jnp.float32)
+    obs = (obs + shift) * jnp.asarray(SLIDE_OBSERVATION_SCALE, jnp.float32)
+    goal = ((goal + jnp.asarray(SLIDE_POSITION_SHIFT, jnp.float32))
+            * jnp.asarray(SLIDE_POSITION_SCALE, jnp.float32))
+    return obs, goal
+
+
 class FetchEnv(Env):
     """One Fetch task on MJX. Subclasses (`FetchReach`, `FetchPush`, `FetchSlide`) fix the task.
 

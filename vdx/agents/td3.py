@@ -7,12 +7,19 @@ module holds everything else:
   a' = clip(mu'(s') + clip(eps, -c, c), -1, 1), eps ~ N(0, sigma_target^2)  (sigma may be 0);
 - critic loss  sum_i mean_batch (Q_i(s, a) - y)^2  (both heads, as the authors' code);
 - deterministic policy gradient actor loss  -mean_batch Q_1(s, mu(s)), applied every
-  `policy_delay` critic updates once the actor's burn-in is over, with the Polyak target updates
-  theta' <- (1 - tau) theta' + tau theta on the same delayed schedule (the critic's target also
-  during the actor's burn-in); `actor_loss` is reported as 0 where no actor step happened;
-- optimisers from `vdx.optim` (Adam or RMSprop, the learning rate a sweepable leaf).
+  `policy_delay` critic updates once the actor's burn-in is over, and the Polyak target updates
+  theta' <- (1 - tau) theta' + tau theta every `target_delay` updates (the target actor once the
+  burn-in is over, the target critics throughout): update i (0-based) steps the actor when
+  i % policy_delay == 0 and the targets when i % target_delay == 0. The authors' Fetch code:
+  policy_delay 1, target_delay 2 (vdx's base default 2 / 2 is Fujimoto's TD3); `actor_loss` is
+  reported as 0 where no actor step happened;
+- optimisers from `vdx.optim` (Adam, RMSprop or torch's RMSprop; the learning rate a sweepable
+  leaf).
 
-Networks see the goal-conditioned state `concat(desired_goal, obs)` (reference protocol).
+Networks see the goal-conditioned state `concat(desired_goal, obs)` (reference protocol), after
+the configured `observation_normalizer` (the authors' Slide normaliser, envs/fetch/base.py).
+The evaluated (deterministic) policy is the online actor mu, or with `eval_policy="target"` the
+target actor mu' (the authors evaluate their behaviour policy's mean, mu').
 
 As a learner (`make`): the critic regresses to y = r + gamma (1 - terminated) min_i Q'_i(s', a')
 on uniform transitions with the env's sparse reward. `her` and `uvd` reuse `make_actor_critic`,
@@ -31,6 +38,7 @@ import optax
 from flax import struct
 
 import envs
+from vdx import config as config_lib
 from vdx import networks, optim
 from vdx.agents.base import Learner, Sample, Transition
 
@@ -48,8 +56,17 @@ class ActorCritic:
     gamma: float = 0.98
     tau: float = 0.01
     policy_delay: int = 2
+    target_delay: int = 2
     target_noise: float = 0.0
     target_noise_clip: float = 0.5
+    normalize: Callable[[jax.Array, jax.Array], tuple[jax.Array, jax.Array]] | None = None
+    eval_target_policy: bool = False
+
+    def state(self, obs: jax.Array, goal: jax.Array) -> jax.Array:
+        """The networks' input: concat(goal, obs), both normalised first if configured."""
+        if self.normalize is not None:
+            obs, goal = self.normalize(obs, goal)
+        return goal_state(obs, goal)
 
     def policy(self, actor_params, state: jax.Array) -> jax.Array:
         return self.actor.apply({"params": actor_params}, state)
@@ -78,14 +95,21 @@ def make_actor_critic(config: ml_collections.ConfigDict, env: envs.Env,
                       default_critic_output: str = CRITIC_OUTPUT) -> ActorCritic:
     """The actor, twin critics and optimisers of `config` (`critic_output` "" = the default)."""
     c = config
+    if c.observation_normalizer not in config_lib.CHOICES["observation_normalizer"]:
+        raise ValueError(f"observation_normalizer={c.observation_normalizer!r} is not known")
+    normalize = None
+    if c.observation_normalizer == "fetch_slide":
+        from envs.fetch import slide_normalize  # (MuJoCo imported only where it is used)
+        normalize = slide_normalize
     return ActorCritic(
         actor=networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation),
         critic=networks.TwinCritic(tuple(c.critic_hidden), c.activation,
                                    c.critic_output or default_critic_output, c.critic_output_scale),
         actor_optimizer=optim.make_optimizer(c.optimizer, c.actor_lr),
         critic_optimizer=optim.make_optimizer(c.optimizer, c.critic_lr),
-        gamma=c.gamma, tau=c.tau, policy_delay=c.policy_delay, target_noise=c.target_noise,
-        target_noise_clip=c.target_noise_clip)
+        gamma=c.gamma, tau=c.tau, policy_delay=c.policy_delay, target_delay=c.target_delay,
+        target_noise=c.target_noise, target_noise_clip=c.target_noise_clip, normalize=normalize,
+        eval_target_policy=c.eval_policy == "target")
 
 
 def init(ac: ActorCritic, key: jax.Array, state_size: int, action_size: int,
@@ -137,10 +161,14 @@ def polyak(target, online, tau: float):
 
 
 def update(ac: ActorCritic, params: ActorCriticState, state: jax.Array, action: jax.Array,
-           target: jax.Array, update_index: jax.Array, actor_enabled: jax.Array
-           ) -> tuple[ActorCriticState, dict]:
+           target: jax.Array, update_index: jax.Array, actor_enabled: jax.Array,
+           actor_state: jax.Array | None = None) -> tuple[ActorCriticState, dict]:
     """One critic step towards `target`; every `policy_delay`-th update (counted by
-    `update_index`) and when `actor_enabled`, one actor step and the Polyak target updates."""
+    `update_index`) and when `actor_enabled`, one actor step; every `target_delay`-th, the
+    Polyak steps of the target critics and (when `actor_enabled`) of the target actor. The actor
+    loss is taken on `actor_state` (default: `state`, the critic's)."""
+    actor_state = state if actor_state is None else actor_state
+    same_schedule = ac.policy_delay == ac.target_delay
     critic, critic_opt, loss, q_mean = optim.gradient_step(
         lambda c: critic_loss(ac, c, state, action, target), params.critic, params.critic_opt,
         ac.critic_optimizer)
@@ -148,17 +176,23 @@ def update(ac: ActorCritic, params: ActorCriticState, state: jax.Array, action: 
 
     def actor_step(p: ActorCriticState) -> tuple[ActorCriticState, jax.Array]:
         actor, actor_opt, a_loss, _ = optim.gradient_step(
-            lambda a: (actor_loss(ac, a, p.critic, state), None), p.actor, p.actor_opt,
+            lambda a: (actor_loss(ac, a, p.critic, actor_state), None), p.actor, p.actor_opt,
             ac.actor_optimizer)
-        return p.replace(actor=actor, actor_opt=actor_opt,
-                         target_actor=polyak(p.target_actor, actor, ac.tau)), a_loss
+        if same_schedule:  # (the target actor's step inside the actor's, as before the split)
+            return p.replace(actor=actor, actor_opt=actor_opt,
+                             target_actor=polyak(p.target_actor, actor, ac.tau)), a_loss
+        return p.replace(actor=actor, actor_opt=actor_opt), a_loss
 
     def skip(p: ActorCriticState) -> tuple[ActorCriticState, jax.Array]:
         return p, jnp.float32(0.0)
 
-    delayed = update_index % ac.policy_delay == 0
-    do_actor = jnp.logical_and(delayed, actor_enabled)
+    delayed = update_index % ac.target_delay == 0
+    do_actor = jnp.logical_and(update_index % ac.policy_delay == 0, actor_enabled)
     params, a_loss = jax.lax.cond(do_actor, actor_step, skip, params)
+    if not same_schedule:
+        params = params.replace(target_actor=jax.lax.cond(
+            jnp.logical_and(delayed, actor_enabled), lambda t: polyak(t, params.actor, ac.tau),
+            lambda t: t, params.target_actor))
     # The critic's target follows the critic on the delayed schedule even while the actor is
     # still burning in (the critic keeps learning then).
     params = params.replace(target_critic=jax.lax.cond(
@@ -185,37 +219,29 @@ def init_state(ac: ActorCritic, env: envs.Env, key: jax.Array, hparams) -> Actor
 
 def act(ac: ActorCritic, params: ActorCriticState, obs: jax.Array, goal: jax.Array,
         behaviour: bool, explore_with_target_policy: bool) -> jax.Array:
-    """mu(concat(goal, obs)); the behaviour policy is the target actor mu' when configured."""
-    actor = params.target_actor if behaviour and explore_with_target_policy else params.actor
-    return ac.policy(actor, goal_state(obs, goal))
+    """mu(concat(goal, obs)); the behaviour policy is the target actor mu' when configured, the
+    deterministic (evaluation) policy with `ac.eval_target_policy`."""
+    target = explore_with_target_policy if behaviour else ac.eval_target_policy
+    actor = params.target_actor if target else params.actor
+    return ac.policy(actor, ac.state(obs, goal))
 
 
 def learn(ac: ActorCritic, params: ActorCriticState, batch: Transition, goal: jax.Array,
           target_fn: Callable[[jax.Array, jax.Array, jax.Array], tuple[jax.Array, dict]],
-          key: jax.Array, update_index: jax.Array, actor_burnin: int
-          ) -> tuple[ActorCriticState, dict]:
+          key: jax.Array, update_index: jax.Array, actor_burnin: int,
+          actor_goal: jax.Array | None = None) -> tuple[ActorCriticState, dict]:
     """One TD3 update on `batch` conditioned on `goal`, the critic regressing to
     `target_fn(bootstrap, s', a') -> (y, extra metrics)` with bootstrap = gamma (1 - terminated)
-    min_i Q'_i(s', a'), a' the smoothed target action."""
-    s, s2 = goal_state(batch.obs, goal), goal_state(batch.next_obs, goal)
+    min_i Q'_i(s', a'), a' the smoothed target action; the actor conditioned on `actor_goal`
+    (default `goal`; uvd's shuffled goals train only the critic, as in the authors' code)."""
+    s, s2 = ac.state(batch.obs, goal), ac.state(batch.next_obs, goal)
     bootstrap, next_action = bootstrap_value(ac, params, s2, batch.terminated, key)
     target, metrics = target_fn(bootstrap, s2, next_action)
+    actor_state = None if actor_goal is None else ac.state(batch.obs, actor_goal)
     params, ac_metrics = update(ac, params, s, batch.action, target, update_index,
-                                update_index >= actor_burnin)
+                                update_index >= actor_burnin, actor_state)
     metrics = {**metrics, **ac_metrics, "target_mean": jnp.mean(target)}
     return params, metrics
-
-
-def critic_batch(config: ml_collections.ConfigDict, env: envs.Env, batch: Transition,
-                 goal: jax.Array, key: jax.Array, recompute_reward: bool):
-    """(goal, reward) of a critic batch: goals optionally permuted within the batch
-    (`shuffle_goals`, the authors' Slide setting), rewards the stored ones or recomputed by the
-    env for the (relabelled or shuffled) goal."""
-    if config.shuffle_goals:
-        goal = jax.random.permutation(key, goal, axis=0)
-    if recompute_reward or config.shuffle_goals:
-        return goal, env.compute_reward(batch.next_achieved_goal, goal)
-    return goal, batch.reward
 
 
 def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
@@ -225,10 +251,10 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
 
     def update(params, draw, keys, update_index):
         _, batch_key, target_key = keys  # (the first is uvd's density key: common random numbers)
-        sample_key, _, shuffle_key = jax.random.split(batch_key, 3)
+        sample_key, _, _ = jax.random.split(batch_key, 3)  # (her's and uvd's split, one stream)
         batch = draw("critic", sample_key)
-        goal, reward = critic_batch(c, env, batch, batch.desired_goal, shuffle_key, False)
-        return learn(ac, params, batch, goal, lambda bootstrap, s2, a2: (reward + bootstrap, {}),
+        return learn(ac, params, batch, batch.desired_goal,
+                     lambda bootstrap, s2, a2: (batch.reward + bootstrap, {}),
                      target_key, update_index, c.actor_burnin)
 
     return Learner(

@@ -19,10 +19,16 @@ with temporal smoothing lambda (appendix B.2): y = lambda * TD + (1 - lambda) * 
 log F is the sum of the flow's per-dimension terms, or their mean ("averaging logits",
 appendix D) when `average_logits`. F' is a frozen copy of the flow refreshed every M updates
 (appendix B.1 "Delayed density updates"; M = 1 is the authors' Fetch setting).
+
+`uvd.shuffle_goals` (the authors' FetchSlide setting; in their code a parameter of UVD only):
+the critic's goals g_bar are permuted within the batch (the bound evaluated at the permuted
+goal), while the actor's loss keeps each transition's own goal (their uvd.py:100-103, 246).
+With an `observation_normalizer` the flow's target x and context are in normalised coordinates.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax
@@ -61,6 +67,15 @@ def bounded_target(bootstrap: jax.Array, density: jax.Array,
     return bound
 
 
+def network_density_target(ac: td3.ActorCritic, env: envs.Env, goal: jax.Array,
+                           obs: jax.Array) -> jax.Array:
+    """env.density_target in the networks' coordinates (after the `observation_normalizer`: the
+    authors' Slide flow models the normalised displacement)."""
+    if ac.normalize is not None:
+        obs, goal = ac.normalize(obs, goal)
+    return env.density_target(goal, obs)
+
+
 @struct.dataclass
 class State:
     ac: td3.ActorCriticState  # actor, twin critics, their targets and optimiser states
@@ -76,6 +91,7 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     ac = td3.make_actor_critic(c, env, default_critic_output=CRITIC_OUTPUT)
     flow_optimizer = optim.make_optimizer(c.optimizer, u.flow_lr, u.flow_weight_decay)
     state_size = env.observation_size + env.goal_size
+    density_target = functools.partial(network_density_target, ac, env)
     samples = {
         "critic": Sample(batch_size=c.batch_size),
         "density": Sample(batch_size=c.batch_size, future=True, offsets=u.offset_distribution,
@@ -96,8 +112,8 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         sample_key, noise_key = jax.random.split(key)
         sample = draw("density", sample_key)
         now = sample.now
-        context = jnp.concatenate([td3.goal_state(now.obs, now.desired_goal), now.action], -1)
-        target = env.density_target(sample.future.next_achieved_goal, now.obs)
+        context = jnp.concatenate([ac.state(now.obs, now.desired_goal), now.action], -1)
+        target = density_target(sample.future.next_achieved_goal, now.obs)
         if u.spatial_smoothing:
             target = target + u.spatial_smoothing * jax.random.normal(noise_key, target.shape)
         flow, flow_opt, nll, _ = optim.gradient_step(
@@ -113,8 +129,10 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         state, nll = flow_update(state, draw, flow_key, update_index)
         sample_key, _, shuffle_key = jax.random.split(batch_key, 3)
         batch = draw("critic", sample_key)
-        goal, _ = td3.critic_batch(c, env, batch, batch.desired_goal, shuffle_key, False)
-        bound_at = env.density_target(goal, batch.next_obs)
+        goal = batch.desired_goal
+        if u.shuffle_goals:  # the critic's goals permuted within the batch, not the actor's
+            goal = jax.random.permutation(shuffle_key, goal, axis=0)
+        bound_at = density_target(goal, batch.next_obs)
 
         def target_fn(bootstrap, s2, next_action):
             density = density_value(state.target_flow, bound_at,
@@ -127,7 +145,8 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
                             "density_value": jnp.mean(density)}
 
         ac_state, metrics = td3.learn(ac, state.ac, batch, goal, target_fn, target_key,
-                                      update_index, c.actor_burnin)
+                                      update_index, c.actor_burnin,
+                                      actor_goal=batch.desired_goal if u.shuffle_goals else None)
         return state.replace(ac=ac_state), metrics
 
     return Learner(
