@@ -107,7 +107,11 @@ def plot(table: dict, out: str, metric: str = "eval_return") -> str:
         ax.set_xscale("log")
         ax.set_xlabel("demonstrated states (trajectories x states per trajectory)")
         ax.set_ylabel("evaluation return" if metric == "eval_return" else metric)
-        ax.set_title(f"{task} (non-exploitable)")
+        ticks = sorted({t * s for (tk, _, t, s) in table if tk == task})
+        ax.set_xticks(ticks, [str(x) for x in ticks])
+        ax.minorticks_off()
+        ax.set_title({"halfcheetah": "HalfCheetah-NonExploitable",
+                      "humanoid": "Humanoid-NonExploitable"}.get(task, task))
         ax.legend()
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)

@@ -20,8 +20,8 @@
 set -euo pipefail
 SEEDS=${SEEDS:-3}
 TASKS=${TASKS:-"halfcheetah humanoid"}
-VDI_SIZES=${VDI_SIZES:-"1x5 1x10 1x50 4x50"}
-GAIL_SIZES=${GAIL_SIZES:-"1x5 1x10 1x50 4x50 16x50"}
+VDI_SIZES=${VDI_SIZES-"1x5 1x10 1x50 4x50"}   # "" = no VDI runs
+GAIL_SIZES=${GAIL_SIZES-"1x5 1x10 1x50 4x50 16x50"}
 OUT=${OUT:-runs/fig3}
 BUDGET=${BUDGET:-540}
 VDI_ARGS=${VDI_ARGS:-}
