@@ -23,7 +23,7 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from vdx import logging as log_lib  # noqa: E402
+from vdx import logging as log_lib
 
 NAME = re.compile(r"^(?P<task>[a-z]+)_(?P<learner>[a-z]+)_(?P<t>\d+)x(?P<s>\d+)$")
 
@@ -66,8 +66,9 @@ def collect(root: str, last: int, metric: str = "eval_return") -> dict:
 
 
 def markdown(table: dict, metric: str = "eval_return") -> str:
-    lines = [f"| env | learner | demonstrated states (T x S) | {metric}, mean over seeds (min - max) "
-             "| / demonstrations' return | seeds | env steps | finished |", "|---|---|---|---|---|---|---|---|"]
+    header = (f"| env | learner | demonstrated states (T x S) | {metric}, mean over seeds "
+              f"(min - max) | / demonstrations' return | seeds | env steps | finished |")
+    lines = [header, "|---|---|---|---|---|---|---|---|"]
     for (task, learner, t, s), v in sorted(table.items(), key=lambda kv: (kv[0][0], kv[0][1],
                                                                         kv[0][2] * kv[0][3])):
         x = v["seeds"]

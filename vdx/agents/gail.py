@@ -38,13 +38,13 @@ unclipped sample. Evaluation: the mean action, and VDI's metrics (`eval_demo_dis
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import ml_collections
-import numpy as np
 import optax
 from flax import struct
 
