@@ -67,6 +67,14 @@ def _f32(x) -> jax.Array:
     return jnp.asarray(x, jnp.float32)
 
 
+def _field(data: mjx.Data, name: str) -> jax.Array:
+    """A derived Data field (cinert, cfrc_ext): `data._impl.<name>` on mujoco-mjx >= 3.3.3's
+    JAX backend (direct access is deprecated there), `data.<name>` on older versions."""
+    impl = getattr(data, "_impl", None)
+    return getattr(impl, name) if impl is not None and hasattr(impl, name) else getattr(data,
+                                                                                          name)
+
+
 class LocomotionEnv(Env):
     """One gymnasium -v5 locomotion task on MJX; subclasses fix the task.
 
@@ -412,7 +420,7 @@ class Ant(LocomotionEnv):
         return bool(self.settings["include_cfrc_ext_in_observation"])
 
     def _contact_forces(self, data):
-        return jnp.clip(data.cfrc_ext, *self.settings["contact_force_range"])
+        return jnp.clip(_field(data, "cfrc_ext"), *self.settings["contact_force_range"])
 
     def _base_obs(self, qpos, qvel, data):
         parts = [qpos[2:], qvel]
@@ -488,13 +496,13 @@ class Humanoid(LocomotionEnv):
             return jnp.concatenate([qpos[2:], qvel[2:]])
         parts = [qpos[2:], qvel]
         if s["include_cinert_in_observation"]:
-            parts.append(data.cinert[1:].ravel())
+            parts.append(_field(data, "cinert")[1:].ravel())
         if s["include_cvel_in_observation"]:
             parts.append(data.cvel[1:].ravel())
         if s["include_qfrc_actuator_in_observation"]:
             parts.append(data.qfrc_actuator[6:])
         if s["include_cfrc_ext_in_observation"]:
-            parts.append(data.cfrc_ext[1:].ravel())
+            parts.append(_field(data, "cfrc_ext")[1:].ravel())
         return jnp.concatenate(parts)
 
     def _xy(self, data):
@@ -508,7 +516,8 @@ class Humanoid(LocomotionEnv):
         s = self.settings
         v = (self._xy(after) - self._xy(before)) / self.dt
         contact = mjx.rne_postconstraint(self.mjx_model, after)  # gymnasium's stale cfrc_ext
-        contact_cost = jnp.clip(s["contact_cost_weight"] * jnp.sum(contact.cfrc_ext ** 2),
+        contact_forces = _field(contact, "cfrc_ext")
+        contact_cost = jnp.clip(s["contact_cost_weight"] * jnp.sum(contact_forces ** 2),
                                 *s["contact_cost_range"])
         survive = jnp.ones((), jnp.float32) if s["survive_reward_always"] else healthy
         return dict(reward_forward=s["forward_reward_weight"] * v[0],

@@ -1,0 +1,237 @@
+"""MJX locomotion envs (envs/locomotion) against gymnasium's MuJoCo -v5 envs (gymnasium 1.4.0, in
+the `test` extra), plus the env API: jit, vmap, automatic reset, time-limit truncation.
+
+MJX compiles slowly on CPU, so each registered env compiles exactly one program: a jitted,
+vmapped (2 slots), scanned 100-step rollout with `step_with_auto_reset`. Slot 0 starts at the
+state gymnasium's `reset(seed=0)` draws and replays a fixed open-loop action sequence (uniform in
+the action space, seed 1000) next to gymnasium; slot 1 starts a few steps before the time limit,
+so truncation and the automatic reset happen within the rollout.
+
+Tolerances (float32 MJX, Newton with the env's default iterations, vs float64 C MuJoCo with
+gymnasium's solver) were set from the measured errors, written next to each:
+- reward per step before the first termination, |r_mjx - r_gym|;
+- the termination step (first `terminated`), equal unless stated;
+- the observation from the same (qpos, qvel, previous action): `env.observe` vs gymnasium's
+  `_get_obs()` after `set_state`, `ctrl = action`, `mj_forward`, `mj_rnePostConstraint`.
+HalfCheetah and Ant are chaotic at float32 level (a 1e-6 perturbation of gymnasium's own start
+state moves HalfCheetah's reward by up to 1.4 within 100 steps), so their later steps get a loose
+bound on the mean error only; see docs/design.md, "Locomotion envs".
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+
+T = 100
+B = 2
+GYM = {"HalfCheetah": "HalfCheetah-v5", "Hopper": "Hopper-v5", "Walker2d": "Walker2d-v5",
+       "Ant": "Ant-v5", "Humanoid": "Humanoid-v5", "HalfCheetah-NonExploitable": "HalfCheetah-v5",
+       "Humanoid-NonExploitable": "Humanoid-v5"}
+# The gymnasium env each vdx env is compared with (make kwargs).
+GYM_KWARGS = {"Humanoid-NonExploitable": dict(terminate_when_unhealthy=False)}
+
+# name -> (max |dr| over the first `early` steps, early, max mean |dr| over all compared steps,
+#          whether the termination step must match). Measured values in the comments.
+REWARD_TOL = {
+    "HalfCheetah": (1e-3, 10, 0.6, True),  # measured: 2e-5 first 10, mean 0.26, never terminates
+    "HalfCheetah-NonExploitable": (1e-3, 10, 0.6, True),
+    "Hopper": (1e-3, T, 1e-3, True),  # measured: 0 (< 1e-5) until termination at step 13 (both)
+    "Walker2d": (1e-3, T, 1e-3, True),  # measured: 0 (< 1e-5), termination step 12 (both)
+    "Humanoid": (1e-3, T, 1e-3, True),  # measured: 1e-4, termination step 24 (both)
+    "Humanoid-NonExploitable": (1e-3, 20, 2.0, True),  # never terminates; see its test
+    "Ant": (1e-2, 2, 1.5, False),  # measured: 8e-4 over steps 1-2, mean 0.79; ends 35 vs 67
+}
+
+
+def _ref_env(name):
+    import gymnasium as gym
+    return gym.make(GYM[name], **GYM_KWARGS.get(name, {})).unwrapped
+
+
+@functools.lru_cache(None)
+def reference(name: str):
+    """gymnasium's trajectory from reset(seed=0) under the fixed actions: (qpos0, qvel0, actions,
+    rewards, termination step or None)."""
+    pytest.importorskip("gymnasium.envs.mujoco")
+    e = _ref_env(name)
+    e.reset(seed=0)
+    qpos0, qvel0 = e.data.qpos.copy(), e.data.qvel.copy()
+    rng = np.random.default_rng(1000)
+    acts = rng.uniform(e.action_space.low, e.action_space.high, (T,) + e.action_space.shape)
+    rewards, term = [], None
+    for t in range(T):
+        _, r, terminated, _, _ = e.step(acts[t])
+        rewards.append(r)
+        if terminated:
+            term = t + 1
+            break
+    return qpos0, qvel0, acts.astype(np.float32), np.array(rewards), term
+
+
+def _ref_obs(name, qpos, qvel, action):
+    """gymnasium's observation at (qpos, qvel) with `ctrl = action`, derived quantities
+    (cinert, cvel, qfrc_actuator, cfrc_ext) evaluated at that state."""
+    import mujoco
+    e = _ref_env(name)
+    e.reset(seed=0)
+    e.set_state(np.asarray(qpos, np.float64), np.asarray(qvel, np.float64))
+    e.data.ctrl[:] = np.asarray(action, np.float64)
+    mujoco.mj_forward(e.model, e.data)
+    mujoco.mj_rnePostConstraint(e.model, e.data)
+    return e._get_obs()
+
+
+@functools.lru_cache(None)
+def rollout(name: str):
+    """The one compiled program of env `name`, run once: per-step (B, ...) outputs as numpy."""
+    env = envs.make(name)
+    qpos0, qvel0, acts, _, _ = reference(name)
+    start = env.reset_to(jnp.asarray(qpos0), jnp.asarray(qvel0), jax.random.key(0))
+    near_limit = env.reset(jax.random.key(1))
+    near_limit = near_limit.replace(step_count=jnp.asarray(env.episode_length - 3, jnp.int32))
+    states = jax.tree.map(lambda *x: jnp.stack(x), start, near_limit)
+    actions = jnp.stack([jnp.asarray(acts), jnp.asarray(acts[::-1])], axis=1)  # (T, B, nu)
+    step = jax.vmap(lambda s, a: envs.step_with_auto_reset(env, s, a))
+
+    def run(states, actions):
+        def body(s, a):
+            s = step(s, a)
+            qpos, qvel = jax.vmap(env.physics)(s)
+            return s, dict(reward=s.reward, done=s.done, terminated=s.terminated,
+                           obs=s.obs, next_obs=s.next_obs, step_count=s.step_count,
+                           qpos=qpos, qvel=qvel, prev=s.data.previous_action,
+                           metrics=s.data.metrics)
+        return jax.lax.scan(body, states, actions)
+
+    final, out = jax.jit(run)(states, actions)
+    out = jax.tree.map(np.asarray, out)
+    return env, states, final, out
+
+
+def _first(flags):
+    hits = np.flatnonzero(flags > 0)
+    return int(hits[0]) + 1 if hits.size else None
+
+
+NAMES = ["Humanoid", "Humanoid-NonExploitable", "Ant", "Hopper", "Walker2d", "HalfCheetah",
+         "HalfCheetah-NonExploitable"]  # slowest compiles first (pytest-xdist balance)
+assert sorted(NAMES) == sorted(REWARD_TOL)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_env(name):
+    """One compiled rollout per env (so pytest-xdist never compiles an env twice) checks both
+    the fidelity against gymnasium and the env API."""
+    _check_fidelity(name)
+    _check_api_vmap_auto_reset_truncation(name)
+    if name == "Humanoid-NonExploitable":
+        _check_fall_penalty()
+
+
+def _check_fidelity(name):
+    """Reward per step and termination step of slot 0 agree with gymnasium within REWARD_TOL;
+    the observation at MJX's own states equals gymnasium's from the same (qpos, qvel, action)."""
+    env, states, final, out = rollout(name)
+    _, _, acts, ref_r, ref_term = reference(name)
+    tol_early, early, tol_mean, check_term = REWARD_TOL[name]
+    term = _first(out["terminated"][:, 0])
+    n = min(len(ref_r), term or T)
+    err = np.abs(out["reward"][:n, 0] - ref_r[:n])
+    print(f"{name}: termination gym {ref_term} mjx {term}; max |dr| first {early}: "
+          f"{err[:early].max():.2e}, mean |dr| over {n} steps: {err.mean():.3f}")
+    assert err[:early].max() <= tol_early
+    assert err.mean() <= tol_mean
+    if check_term:
+        assert term == ref_term
+    # Observation from the same state: MJX's states after step 1 and after the last step that
+    # did not end the episode (an ended one's physics is the next episode's start).
+    live = np.flatnonzero(out["done"][:n, 0] == 0)
+    for t in sorted({0, int(live[-1])}):
+        obs = out["next_obs"][t, 0]
+        ref = _ref_obs(name, out["qpos"][t, 0], out["qvel"][t, 0], acts[t])
+        ref = _variant_obs(name, ref, acts[t])
+        assert obs.shape == ref.shape
+        scale = np.maximum(1.0, np.abs(ref))
+        # measured: <= 2e-5 relative (Humanoid's and Ant's contact forces: <= 1e-3)
+        assert np.max(np.abs(obs - ref) / scale) <= 2e-3, (t, np.argmax(np.abs(obs - ref)))
+        np.testing.assert_allclose(obs, np.asarray(jax.jit(env.observe)(
+            out["qpos"][t, 0], out["qvel"][t, 0], acts[t])), rtol=1e-5, atol=1e-5)
+
+
+def _variant_obs(name, gym_obs, action):
+    """gymnasium's observation turned into the paper's variant (the authors' transform)."""
+    if name == "HalfCheetah-NonExploitable":
+        return np.concatenate([gym_obs[:8], gym_obs[9:]])  # drop index 8, the root x-velocity
+    if name == "Humanoid-NonExploitable":
+        nq = 24
+        return np.concatenate([gym_obs[:nq - 2], gym_obs[nq - 2 + 2:nq - 2 + 23], action])
+    return gym_obs
+
+
+def _check_api_vmap_auto_reset_truncation(name):
+    """Strong types, goal-less fields, time-limit truncation (done=1, terminated=0) and the
+    automatic reset (step count back to 0, next_obs kept as the true last observation)."""
+    env, states, final, out = rollout(name)
+    assert env.goal_size == 0 and states.achieved_goal.shape == (B, 0)
+    assert final.obs.dtype == jnp.float32 and final.step_count.dtype == jnp.int32
+    assert final.obs.shape == (B, env.observation_size)
+    # slot 1 starts 3 steps before the limit: done at step 3, not terminated, then reset
+    done, term, count = out["done"][:, 1], out["terminated"][:, 1], out["step_count"][:, 1]
+    first_done = _first(done)
+    assert first_done is not None and first_done <= 3
+    if first_done == 3:
+        assert term[2] == 0.0  # a time-limit end is a truncation
+    assert count[first_done - 1] == 0  # the auto-reset started a fresh episode
+    assert not np.array_equal(out["obs"][first_done - 1, 1], out["next_obs"][first_done - 1, 1])
+    # slot 0: an unhealthy termination ends the episode with terminated=1 and resets it
+    t0 = _first(out["terminated"][:, 0])
+    if t0 is not None:
+        assert out["done"][t0 - 1, 0] == 1.0 and out["step_count"][t0 - 1, 0] == 0
+    # the previous action in the state is the executed one; metrics are finite
+    _, _, acts, _, _ = reference(name)
+    expected = np.where(out["done"][:, 0, None] > 0, 0.0, acts)  # zeros after an auto-reset
+    np.testing.assert_array_equal(out["prev"][:, 0], expected)
+    for k, v in out["metrics"].items():
+        assert np.isfinite(v).all(), k
+
+
+def test_observation_sizes():
+    """HalfCheetah-NonExploitable is 16-D, Humanoid-NonExploitable 43 + 17 = 60-D (no compile)."""
+    cheetah = envs.make("HalfCheetah-NonExploitable")
+    humanoid = envs.make("Humanoid-NonExploitable")
+    assert cheetah.observation_size == 16 and envs.make("HalfCheetah").observation_size == 17
+    assert humanoid.observation_size == 60 and humanoid.action_size == 17
+    assert envs.make("Humanoid").observation_size == 348
+    assert envs.make("Ant").observation_size == 105
+    assert envs.make("Hopper").observation_size == 11
+    assert envs.make("Walker2d", previous_action=True).observation_size == 17 + 6
+    assert envs.make("HalfCheetah-NonExploitable", previous_action=True).observation_size == 22
+
+
+def _check_fall_penalty():
+    """Humanoid-NonExploitable never terminates and pays -5 on exactly the steps with qpos[2]
+    outside (1, 2), on an alive bonus of 5 paid every step."""
+    _, _, _, out = rollout("Humanoid-NonExploitable")
+    z = out["qpos"][:, 0, 2]
+    fallen = ~((z > 1.0) & (z < 2.0))
+    assert fallen.any() and not fallen.all()  # random actions topple it within 100 steps
+    assert not out["terminated"].any()
+    np.testing.assert_array_equal(out["metrics"]["reward_fall"][:, 0], np.where(fallen, -5.0, 0.0))
+    np.testing.assert_array_equal(out["metrics"]["reward_survive"][:, 0], 5.0)
+
+
+def test_bad_settings_fail_with_one_line():
+    for kwargs, field in [(dict(integrator="rk5"), "integrator"), (dict(contacts="none"),
+                                                                    "contacts"),
+                          (dict(observation="pixels"), "observation"),
+                          (dict(forward_weight=1.0), "forward_weight")]:
+        with pytest.raises(ValueError, match=field) as e:
+            envs.make("Humanoid", **kwargs)
+        assert "\n" not in str(e.value)
