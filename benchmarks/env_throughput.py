@@ -288,7 +288,8 @@ def main(argv=None):
     except ImportError:
         brax_version = None
     meta = dict(device=dev.device_kind, platform=dev.platform, jax=jax.__version__,
-                mujoco=mujoco.__version__, brax=brax_version, envs=names, python=platform.python_version(),
+                mujoco=mujoco.__version__, brax=brax_version, envs=names,
+                python=platform.python_version(),
                 settings=settings, steps=args.steps, date=time.strftime("%Y-%m-%d %H:%M:%S"),
                 command=" ".join([os.path.basename(sys.argv[0])] + (argv or sys.argv[1:])))
     print(f"device: {dev.device_kind} ({dev.platform}), jax {jax.__version__}, "
