@@ -125,7 +125,13 @@ NAMES = ["Humanoid", "Humanoid-NonExploitable", "Ant", "Hopper", "Walker2d", "Ha
 assert sorted(NAMES) == sorted(REWARD_TOL)
 
 
-@pytest.mark.parametrize("name", NAMES)
+# Humanoid's and Ant's MJX programs take minutes to compile on a 2-core CPU: outside the CI
+# command (`-m heavy`); the three planar envs and both HalfCheetah variants run in CI.
+HEAVY = ("Humanoid", "Humanoid-NonExploitable", "Ant")
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.heavy) if n in HEAVY else n
+                                  for n in NAMES])
 def test_env(name):
     """One compiled rollout per env (so pytest-xdist never compiles an env twice) checks both
     the fidelity against gymnasium and the env API."""
