@@ -85,14 +85,22 @@ def test_readme_commands_run_in_order(tmp_path):
         timings.append((time.time() - t0, command))
         assert proc.returncode == 0, (f"README command failed ({proc.returncode}): {command}\n"
                                       f"{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
-        if "vdx.run" in command:
+        if "vdx.run --list" in command:
+            assert "pointmass_uvd" in proc.stdout and "CliffWalk" in proc.stdout, command
+        elif "--dry-run" in command:
+            assert "nothing trained" in proc.stdout and "overrides: critic_lr" in proc.stdout
+        elif "vdx.run" in command:
             assert "vdx.run: finished:" in proc.stdout, command
+        if "vdx.demos" not in command:  # (vdx/demos.py imports envs itself)
+            assert "Failed to import" not in proc.stdout + proc.stderr, command
         outputs.setdefault(command, []).append(proc.stdout + proc.stderr)
     print("\n".join(f"{t:6.1f} s  {c}" for t, c in timings))
     # what the commands say they write
     resumed = outputs[f"python -m vdx.run --config experiments/pointmass_uvd.py{TINY} "
                       f"--workdir runs/pm_uvd"]
     assert len(resumed) == 2 and "resuming from the checkpoint of step 100" in resumed[1]
+    latest = outputs[f"python -m vdx.run --config experiments/fetch_push_uvd.py{TINY} --resume"]
+    assert "resuming from the checkpoint of step 100" in latest[0]
     with open(tmp_path / "curves.png", "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
     with open(tmp_path / "episode.mp4", "rb") as f:

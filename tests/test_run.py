@@ -257,8 +257,9 @@ def _error(argv, capsys) -> str:
     ("--config.num_seeds=abc", "config.num_seeds='abc' is invalid: accepted: a value of type int"),
     ("--config.num_seeds=0", "config.num_seeds=0 is invalid: accepted: a positive integer"),
     ("--config.replay_size=-5", "config.replay_size=-5 is invalid: accepted: a positive integer"),
-    ("--config.uvd.density_window=5000", "config.uvd.density_window=5000 is invalid: accepted: "
-                                         "at most replay_size=2000"),
+    # (the tiny config's learner is td3; the bound applies to the learner that has the window)
+    ("--config.learner=uvd --config.uvd.density_window=5000",
+     "config.uvd.density_window=5000 is invalid: accepted: at most replay_size=2000"),
     ("--config.batch_size=100", "config.batch_size=100 is invalid: accepted: at most "
                                 "min_replay_size=64"),
     ("--config.gamma=1.0", "config.gamma=1.0 is invalid: accepted: a number in (0, 1)"),
@@ -294,7 +295,7 @@ def _error(argv, capsys) -> str:
 ])
 def test_validation_error(tiny, tmp_path, capsys, override, expected):
     workdir = tmp_path / "never"
-    message = _error(["--config", tiny, override, "--workdir", str(workdir)], capsys)
+    message = _error(["--config", tiny, *override.split(), "--workdir", str(workdir)], capsys)
     assert message.startswith(expected), message
     assert not workdir.exists()  # nothing written, nothing compiled
 
@@ -548,3 +549,125 @@ def test_damaged_checkpoint_resumes_from_previous(full_run, tmp_path, capsys):
     assert "resuming from the checkpoint of step 75" in out
     assert _strip_timing(log_lib.read_metrics(workdir)) == _strip_timing(
         log_lib.read_metrics(full_dir))
+
+
+# ------------------------------------------------------------------------------ issue 17, 6-10
+def test_resume_latest_keeps_config_records_resumes_eta_without_compile(
+        full_run, tiny, tmp_path, monkeypatch, capsys):
+    """`--resume` (and `--workdir latest`) pick the newest runs/<name>/<timestamp>; the resume
+    leaves config.json as the run started and appends to resumes.jsonl; `--workdir DIR` alone
+    then runs with the recorded overrides; steps/s and the ETA leave compilation out (every
+    compile made 2 s slower here)."""
+    import jax
+    _, full_dir = full_run
+    monkeypatch.chdir(tmp_path)
+    older = _run_dir_with_config_only(full_dir, tmp_path / "runs" / "tiny" / "20250101-000000")
+    newest = _copy_run(full_dir, tmp_path / "runs" / "tiny" / "20260101-000000")
+    config_bytes = open(os.path.join(newest, "config.json"), "rb").read()
+    before = len(log_lib.read_resumes(newest))  # other tests may have re-run the shared run
+    assert cli.parse_args(["--config", tiny, "--workdir", "latest"])[1] == \
+        os.path.join("runs", "tiny", "20260101-000000")
+    assert older != newest
+
+    original = jax.stages.Lowered.compile
+
+    def slow_compile(self, *a, **k):
+        import time
+        time.sleep(2.0)
+        return original(self, *a, **k)
+    monkeypatch.setattr(jax.stages.Lowered, "compile", slow_compile)
+    argv = ["--config", tiny, "--resume", "--config.num_train_steps=150"]
+    assert cli.main(argv, progress=False) == loop.EXIT_OK
+    monkeypatch.undo()
+    out = capsys.readouterr().out
+    assert "resuming from the checkpoint of step 100" in out
+    assert "overrides: num_train_steps=150" in out
+    assert f"--workdir {os.path.join('runs', 'tiny', '20260101-000000')} (or --resume" in out
+    line = next(x for x in out.splitlines() if x.startswith("step 125 "))
+    eta = line.rsplit("ETA ", 1)[1]
+    assert eta in ("0s", "1s"), line  # with the 4 s of compiles counted it would be >= 4 s
+    assert float(line.split(" steps/s")[0].rsplit("| ", 1)[1]) > 25 / 2.0, line
+    assert open(os.path.join(newest, "config.json"), "rb").read() == config_bytes
+    resumes = log_lib.read_resumes(newest)
+    assert len(resumes) == before + 1 and resumes[-1]["step"] == 100
+    assert resumes[-1]["overrides"] == {"num_train_steps": 150}
+    assert resumes[-1]["command"].startswith("python -m vdx.run --config") and "--resume" in \
+        resumes[-1]["command"]
+    assert [r["step"] for r in log_lib.read_metrics(newest)] == STEPS + [125, 150]
+    # the run's own config plus the recorded overrides: already at its 150 steps
+    assert cli.main(["--workdir", newest], progress=False) == loop.EXIT_OK
+    assert "finished: 150 train steps" in capsys.readouterr().out
+    assert len(log_lib.read_resumes(newest)) == before + 2
+    assert not os.path.exists(os.path.join(older, "metrics.jsonl"))
+
+
+def _run_dir_with_config_only(source, target) -> str:
+    os.makedirs(target)
+    import shutil
+    shutil.copy(os.path.join(source, "config.json"), target)
+    return str(target)
+
+
+def test_resume_without_a_run_and_interrupt_names_resume(tiny, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    message = _error(["--config", tiny, "--resume"], capsys)
+    assert "no run of config 'tiny' under runs/tiny/ to resume" in message
+    assert "--config" in _error(["--workdir", "latest"], capsys)
+    assert "both name the run" in _error(["--config", tiny, "--resume", "--workdir", "x"], capsys)
+    hint = loop.resume_hint(os.path.join("runs", "tiny", "20260101-000000"))
+    assert hint.startswith("--workdir runs/tiny/20260101-000000") and "--resume" in hint
+    assert "--resume" not in loop.resume_hint("elsewhere")
+
+
+def test_grid_sweep_reported_per_setting(full_run, tiny, tmp_path, capsys):
+    workdir = str(tmp_path / "grid")
+    argv = ["--config", tiny, "--workdir", workdir, "--config.num_train_steps=25",
+            "--config.sweep.critic_lr=[1e-3,3e-4]"]
+    assert cli.main(argv, progress=False) == loop.EXIT_OK
+    out = capsys.readouterr().out
+    last = log_lib.read_metrics(workdir)[-1]
+    for seed, label in enumerate(("critic_lr=0.001", "critic_lr=0.0003")):
+        value = last["eval_return/seeds"][seed]
+        assert f"vdx.run: grid setting {label} (1 seed): " in out
+        shown = next(x for x in out.splitlines() if x.startswith(f"vdx.run: grid setting {label} "))
+        assert f"return={value:.3g}" in shown
+    from vdx import plots
+    curves = plots.load_curves(workdir, "eval_return")
+    assert [c.setting for c in curves] == ["critic_lr=0.001", "critic_lr=0.0003"]
+    assert curves[1].mean[-1] == pytest.approx(last["eval_return/seeds"][1])
+
+
+def test_dry_run_prints_overrides_and_memory(tiny, tmp_path, capsys):
+    workdir = str(tmp_path / "dry")
+    assert cli.main(["--config", tiny, "--workdir", workdir, "--dry-run",
+                     "--config.critic_lr=0.001"], progress=False) == loop.EXIT_OK
+    out = capsys.readouterr().out
+    assert "overrides: critic_lr=0.001" in out
+    assert "  critic_lr = 0.001" in out  # the resolved config
+    assert "memory: train state" in out and "nothing trained" in out
+    assert not os.path.exists(workdir)
+
+
+def test_config_by_name_nearest_name_and_list(capsys):
+    config, _, source = cli.parse_args(["--config", "pointmass_uvd:smoke", "--workdir", "w"])
+    assert config.env_name == "PointMass" and config.learner == "uvd"
+    assert source == "pointmass_uvd:smoke"
+    message = _error(["--config", "pointmass_uvdd"], capsys)
+    assert "did you mean pointmass_uvd" in message and "python -m vdx.run --list" in message
+    proc = run_cli("vdx.run", "--list")
+    assert proc.returncode == 0, proc.stderr
+    lines = [x.strip() for x in proc.stdout.splitlines()]
+    assert "pointmass_uvd" in lines and "cliffwalk_her" in lines
+    assert "CliffWalk" in lines and "PointMass" in lines
+    assert "Failed to import" not in proc.stdout + proc.stderr
+
+
+def test_wandb_settings_are_config_fields(tiny):
+    config, _, _ = cli.parse_args(["--config", tiny, "--workdir", "w", "--config.wandb_project=p",
+                                   "--config.wandb_entity=lab", "--config.wandb_group=fig2",
+                                   "--config.wandb_tags=('a','b')"])
+    assert log_lib.wandb_settings(config) == {"project": "p", "entity": "lab", "group": "fig2",
+                                              "tags": ["a", "b"], "name": "tiny"}
+    default = log_lib.wandb_settings(cli.parse_args(["--config", tiny, "--workdir", "w"])[0])
+    assert default == {"project": "vdx", "entity": None, "group": None, "tags": None,
+                       "name": "tiny"}

@@ -18,10 +18,43 @@ class RunError(Exception):
     """A one-line error for the user (exit status 2, no traceback)."""
 
 
+# Lines mujoco-mjx prints (stdout) when importing its optional warp backend, which vdx never uses.
+_MJX_NOISE = ("Failed to import warp:", "Failed to import mujoco_warp:")
+
+
+def import_mjx_quietly() -> None:
+    """Imports mujoco.mjx's warp module with its "Failed to import warp / mujoco_warp" lines
+    dropped (vdx does not use warp); any other output of that import is passed through. Only
+    this import is filtered: later output, and other loggers, are untouched."""
+    import contextlib
+    import io
+    import sys
+    if "mujoco.mjx.warp" in sys.modules:
+        return
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(captured):
+            import mujoco.mjx.warp  # noqa: F401
+    except Exception:  # noqa: BLE001 - no mujoco: the envs that need it say so when made
+        pass
+    finally:
+        kept = [line for line in captured.getvalue().splitlines(keepends=True)
+                if not line.startswith(_MJX_NOISE)]
+        if kept:
+            sys.stdout.write("".join(kept))
+
+
+def env_names() -> list[str]:
+    import_mjx_quietly()
+    import envs
+    return envs.names()
+
+
 def make_env(config):
     """The env of `config` (name and env_kwargs); RunError naming the setting otherwise."""
     import inspect
 
+    import_mjx_quietly()
     import envs
     kwargs = dict(config.env_kwargs)
     try:

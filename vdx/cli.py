@@ -85,15 +85,48 @@ def _where(error: BaseException, path: str) -> str:
     return f" ({path}:{line})" if line else ""
 
 
+def experiment_dirs() -> list[str]:
+    """Where config names are looked up: ./experiments, then the repository's experiments/."""
+    here = os.path.abspath("experiments")
+    repo = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments")
+    return [d for d in dict.fromkeys([here, repo]) if os.path.isdir(d)]
+
+
+def experiment_names() -> list[str]:
+    """The config names `--config NAME[:ARG]` accepts (python files of experiment_dirs())."""
+    names = set()
+    for d in experiment_dirs():
+        names.update(n[:-3] for n in os.listdir(d) if n.endswith(".py") and not n.startswith("_"))
+    return sorted(names)
+
+
+def resolve_config_path(spec: str) -> str:
+    """The file of `--config FILE[:ARG]` or `--config NAME[:ARG]` (experiments/NAME.py);
+    RunError naming the nearest config names otherwise."""
+    path = spec.partition(":")[0]
+    if os.path.isfile(path):
+        return path
+    name = os.path.splitext(os.path.basename(path))[0]
+    if os.sep not in path and not path.endswith(".py"):
+        for d in experiment_dirs():
+            candidate = os.path.join(d, name + ".py")
+            if os.path.isfile(candidate):
+                return os.path.relpath(candidate) if candidate.startswith(os.getcwd()) else candidate
+    hint = config_lib.nearest(name, experiment_names())
+    raise checks.RunError(f"--config={spec!r}: no such config file {path!r} (nor experiment "
+                          f"name {name!r}){hint}; "
+                          f"accepted: a config name (python -m vdx.run --list) or "
+                          f"{CONFIG_ACCEPTED.removeprefix('accepted: ')}[:smoke]")
+
+
 def load_config_file(spec: str) -> ml_collections.ConfigDict:
-    """The config of `FILE[:ARG]`: `get_config(ARG)` of the python file FILE (`get_config()`
-    without ARG). Every way this can fail is one RunError line naming the file and the problem:
-    no such file, a syntax error, an exception while importing it or in get_config, no
-    get_config, or a result that is not a vdx config (missing or unknown fields)."""
-    path, _, arg = spec.partition(":")
-    if not os.path.isfile(path):
-        raise checks.RunError(f"--config={spec!r}: no such config file {path!r}; "
-                              f"{CONFIG_ACCEPTED}:smoke")
+    """The config of `FILE[:ARG]` (or `NAME[:ARG]`, experiments/NAME.py): `get_config(ARG)` of
+    the python file FILE (`get_config()` without ARG). Every way this can fail is one RunError
+    line naming the file and the problem: no such file, a syntax error, an exception while
+    importing it or in get_config, no get_config, or a result that is not a vdx config (missing
+    or unknown fields)."""
+    _, _, arg = spec.partition(":")
+    path = resolve_config_path(spec)
     try:
         with open(path, encoding="utf-8") as f:
             source = f.read()
@@ -202,17 +235,54 @@ def _field_type(config, path: str) -> str:
 _FREE_FORM_RE = re.compile(r"^--config\.(%s)\.([A-Za-z_]\w*)(?:=(.*))?$" % "|".join(FREE_FORM))
 
 
+LATEST = "latest"
+
+
+def runs_root(name: str) -> str:
+    return os.path.join("runs", name)
+
+
+def latest_run(name: str) -> str | None:
+    """The newest run directory of config `name` (runs/<name>/<timestamp> holding a config.json),
+    or None."""
+    root = runs_root(name)
+    if not os.path.isdir(root):
+        return None
+    runs = [os.path.join(root, d) for d in os.listdir(root)
+            if os.path.isfile(os.path.join(root, d, log_lib.CONFIG_FILE))]
+    return max(runs, key=lambda d: (os.path.basename(d) if _STAMP.match(os.path.basename(d))
+                                    else "", os.path.getmtime(d)), default=None)
+
+
+_STAMP = re.compile(r"^\d{8}-\d{6}(-\d+)?$")
+
+
+def overrides(base: ml_collections.ConfigDict, config: ml_collections.ConfigDict) -> dict:
+    """field -> value of every field of `config` that differs from `base` (the config file's)."""
+    return log_lib.config_overrides(base, config)
+
+
 def parse_args(argv: list[str]) -> tuple[ml_collections.ConfigDict, str, str]:
-    """(config, workdir, config source) from the command line (without the program name)."""
+    """(config, workdir, config source) from the command line (without the program name).
+    `--workdir latest` (or `--resume`) is the newest runs/<config name>/<timestamp> directory."""
+    config, workdir, source, _ = parse(argv)
+    return config, workdir, source
+
+
+def parse(argv: list[str]):
+    """(config, workdir, config source, overrides of the config file's values)."""
     from absl import flags
     from ml_collections import config_flags
 
     argv = list(argv)
     free_form, rest, i = [], [], 0
-    config_spec, workdir_arg = None, None
+    config_spec, workdir_arg, resume = None, None, False
     while i < len(argv):
         a = argv[i]
         m = _FREE_FORM_RE.match(a)
+        if a == "--resume":
+            resume, i = True, i + 1
+            continue
         if m:
             value = m.group(3)
             if value is None:
@@ -234,13 +304,21 @@ def parse_args(argv: list[str]) -> tuple[ml_collections.ConfigDict, str, str]:
             rest.append(a)
         i += 1
 
+    if resume or workdir_arg == LATEST:
+        if config_spec is None:
+            raise checks.RunError(f"{'--resume' if resume else '--workdir latest'} needs --config "
+                                  f"NAME[:ARG] (it resumes the newest run of that config); or "
+                                  f"--workdir DIR of the run")
+        if resume and workdir_arg not in (None, LATEST):
+            raise checks.RunError(f"--resume and --workdir {workdir_arg} both name the run; "
+                                  f"accepted: one of them")
     if config_spec is not None:
         config = load_config_file(config_spec)
         source = config_spec
     elif workdir_arg and os.path.isfile(os.path.join(workdir_arg, log_lib.CONFIG_FILE)):
         source = os.path.join(workdir_arg, log_lib.CONFIG_FILE)
         try:
-            config = log_lib.read_config(workdir_arg)
+            config = log_lib.read_run_config(workdir_arg)
         except (OSError, ValueError) as e:
             raise checks.RunError(f"{source} cannot be read ({_first_line(e)}); pass --config "
                                   f"FILE[:ARG] of the run") from None
@@ -273,16 +351,22 @@ def parse_args(argv: list[str]) -> tuple[ml_collections.ConfigDict, str, str]:
     config = fv.config
     for group, name, raw in free_form:
         _set_free_form(config, group, name, raw)
+    stem = os.path.splitext(os.path.basename(source.partition(":")[0]))[0]
+    name = config.get("name") or stem
+    if resume or workdir == LATEST:
+        workdir = latest_run(name)
+        if workdir is None:
+            raise checks.RunError(f"--{'resume' if resume else 'workdir latest'}: no run of config "
+                                  f"{name!r} under {runs_root(name)}/ to resume; accepted: a "
+                                  f"config that has run without --workdir, or --workdir DIR")
     if not workdir:
-        stem = os.path.splitext(os.path.basename(source.partition(":")[0]))[0]
-        name = config.get("name") or stem
         stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%d-%H%M%S")
         workdir = os.path.join("runs", name, stamp)
         n = 1
         while os.path.exists(workdir):
             workdir = os.path.join("runs", name, f"{stamp}-{n}")
             n += 1
-    return config, workdir, source
+    return config, workdir, source, overrides(base, config)
 
 
 def _set_free_form(config, group: str, name: str, raw: str) -> None:
@@ -338,10 +422,30 @@ def main(argv: list[str] | None = None, *, progress: bool | None = None) -> int:
     if any(a in ("-h", "--help", "--helpfull") for a in argv):
         print(USAGE)
         return loop.EXIT_OK
+    if "--list" in argv:
+        return list_configs()
+    dry_run = "--dry-run" in argv
+    argv = [a for a in argv if a != "--dry-run"]
     try:
-        config, workdir, _ = parse_args(argv)
+        config, workdir, _, changed = parse(argv)
         return loop.run(config, workdir,
-                        progress=sys.stderr.isatty() if progress is None else progress)
+                        progress=sys.stderr.isatty() if progress is None else progress,
+                        overrides=changed, dry_run=dry_run, command=argv)
     except checks.RunError as e:
         print(f"vdx.run: error: {e}", file=sys.stderr, flush=True)
         return loop.EXIT_USAGE
+
+
+def list_configs() -> int:
+    """`--list`: the experiment configs (by name) and the env names."""
+    names = experiment_names()
+    where = ", ".join(os.path.relpath(d) if d.startswith(os.getcwd()) else d
+                      for d in experiment_dirs())
+    print(f"experiments ({where}; --config NAME or NAME:smoke):")
+    for n in names:
+        print(f"  {n}")
+    env_names = checks.env_names()
+    print("envs (config.env_name):")
+    for n in env_names:
+        print(f"  {n}")
+    return loop.EXIT_OK

@@ -175,7 +175,11 @@ def base_config() -> ml_collections.ConfigDict:
     c.keep_checkpoints = 3
     c.devices = "all"
     c.matmul_precision = "highest"  # JAX default matmul precision (TF32 hurts exp(log F))
-    c.wandb = False
+    c.wandb = False  # also log to Weights & Biases (needs wandb installed)
+    c.wandb_project = "vdx"
+    c.wandb_entity = ""  # "" = wandb's default entity
+    c.wandb_group = ""  # "" = no group (e.g. one group per figure's sweep)
+    c.wandb_tags = ()  # e.g. --config.wandb_tags='("fig2","push")'
     return c
 
 

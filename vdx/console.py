@@ -53,6 +53,27 @@ def headline(rec: dict) -> str:
     return " ".join(parts)
 
 
+def group_lines(rec: dict, groups, prefix: str = "  setting ") -> list[str]:
+    """One line per grid setting (`vdx.logging.sweep_groups`): its seeds' mean of each headline
+    metric (diverged seeds left out); [] without a grid."""
+    if not groups or not rec:
+        return []
+    diverged = rec.get("diverged/seeds") or []
+    out = []
+    for label, seeds in groups:
+        parts = []
+        for name in ("eval_success_any", "eval_success_final", "eval_return", "eval_exact_success"):
+            values = rec.get(f"{name}/seeds")
+            if not values:
+                continue
+            kept = [values[i] for i in seeds if i < len(values) and values[i] is not None
+                    and not (i < len(diverged) and diverged[i])]
+            parts.append(f"{name[5:]}={sum(kept) / len(kept):.3g}" if kept else f"{name[5:]}=null")
+        n = len(seeds)
+        out.append(f"{prefix}{label} ({n} seed{'s' if n != 1 else ''}): {' '.join(parts)}")
+    return out
+
+
 def eval_line(rec: dict, eta: float | None = None) -> str:
     shown = [f"step {rec['step']}", f"env_steps {rec['env_steps']}"]
     evals = [f"{k} {fmt(v)}" for k, v in rec.items() if k.startswith("eval_") and "/" not in k]

@@ -1,6 +1,8 @@
 """What a run writes into its workdir, and how to read it back.
 
-    config.json      the full config (json) of the run
+    config.json      the full config (json) of the run, as it started (never rewritten)
+    resumes.jsonl    one json object per resume: time, step, command, and `overrides` (the
+                     fields whose value differs from config.json, e.g. a longer num_train_steps)
     vdx.lock         held (flock) by the process running in the workdir: its pid, host, command
     metrics.jsonl    one json object per evaluation (see `record`), appended and flushed at once
     events.out.tfevents.*   TensorBoard scalars of the means (tensorboardX), x axis = env steps
@@ -104,6 +106,90 @@ def read_config(workdir: str):
     import ml_collections
     with open(os.path.join(workdir, CONFIG_FILE)) as f:
         return ml_collections.ConfigDict(json.load(f))
+
+
+RESUMES_FILE = "resumes.jsonl"
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            out.update(_flat(v, prefix + k + "."))
+        else:
+            out[prefix + k] = v
+    return out
+
+
+def config_overrides(saved, current) -> dict:
+    """field -> value of `current` for every field whose value differs from `saved`."""
+    from vdx.checkpoint import config_to_dict
+    before, after = _flat(config_to_dict(saved)), _flat(config_to_dict(current))
+    return {k: v for k, v in after.items() if before.get(k, object()) != v}
+
+
+def record_resume(workdir: str, step: int, command, saved, current) -> dict:
+    """Appends one line to resumes.jsonl (time, step, command, overrides of config.json)."""
+    import sys
+    import time as time_lib
+    argv = list(command) if command is not None else list(sys.argv[1:])
+    rec = {"time": time_lib.strftime("%Y-%m-%dT%H:%M:%SZ", time_lib.gmtime()), "step": int(step),
+           "command": " ".join(["python -m vdx.run"] + argv),
+           "overrides": config_overrides(saved, current)}
+    with open(os.path.join(workdir, RESUMES_FILE), "a") as f:
+        f.write(json.dumps(rec) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+    return rec
+
+
+def read_resumes(workdir: str) -> list[dict]:
+    path = os.path.join(workdir, RESUMES_FILE)
+    if not os.path.exists(path):
+        return []
+    out = []
+    with open(path) as f:
+        for line in f:
+            try:
+                out.append(json.loads(line))
+            except ValueError:
+                pass  # a torn last line
+    return out
+
+
+def read_run_config(workdir: str):
+    """The config the run in `workdir` last ran with: config.json with the overrides of its
+    latest resume (resumes.jsonl) applied."""
+    config = read_config(workdir)
+    resumes = read_resumes(workdir)
+    for field, value in (resumes[-1].get("overrides", {}) if resumes else {}).items():
+        node, parts = config, field.split(".")
+        for p in parts[:-1]:
+            node = node[p]
+        with node.unlocked() if hasattr(node, "unlocked") else _null():
+            node[parts[-1]] = value
+    return config
+
+
+def _null():
+    import contextlib
+    return contextlib.nullcontext()
+
+
+def sweep_groups(config) -> list[tuple[str, list[int]]]:
+    """The settings of a grid sweep: (label, seed indices) per distinct combination of
+    `config.sweep` values, in the order of their first seed, e.g. ("critic_lr=0.0003", [1, 4]);
+    [] without a sweep (all seeds are one setting)."""
+    sweep = dict(config.get("sweep") or {}) if hasattr(config, "get") else {}
+    if not sweep:
+        return []
+    names = sorted(sweep)
+    num_seeds = len(next(iter(sweep.values())))
+    groups: dict[tuple, list[int]] = {}
+    for i in range(num_seeds):
+        groups.setdefault(tuple(float(sweep[n][i]) for n in names), []).append(i)
+    return [(" ".join(f"{n}={v:g}" for n, v in zip(names, key)), seeds)
+            for key, seeds in groups.items()]
 
 
 class WorkdirBusy(RuntimeError):
@@ -284,8 +370,21 @@ def _start_wandb(workdir: str, config, console):
         run_id = wandb.util.generate_id()
         with open(id_file, "w") as f:
             f.write(run_id)
-    return wandb.init(project="vdx", name=config.get("name") or None, id=run_id, resume="allow",
-                      dir=workdir, config=config_to_dict(config))
+    return wandb.init(**wandb_settings(config), id=run_id, resume="allow", dir=workdir,
+                      config=config_to_dict(config))
+
+
+def wandb_settings(config) -> dict:
+    """wandb.init's project, entity, group, tags and name from the config's wandb_* fields
+    (empty entity / group: wandb's defaults; the run name: config.name)."""
+    tags = config.get("wandb_tags") or ()
+    if isinstance(tags, str):
+        tags = [t.strip() for t in tags.split(",") if t.strip()]
+    return {"project": config.get("wandb_project") or "vdx",
+            "entity": config.get("wandb_entity") or None,
+            "group": config.get("wandb_group") or None,
+            "tags": list(tags) or None,
+            "name": config.get("name") or None}
 
 
 # ------------------------------------------------------------------------------ event files

@@ -45,8 +45,11 @@ def divergence(state, loss_names: tuple[str, ...]) -> list[tuple[int, int, str]]
 
 
 def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = True,
-        console: console_lib.Console | None = None) -> int:
-    """Trains (or resumes) the run of `config` in `workdir`; returns the exit status."""
+        console: console_lib.Console | None = None, overrides: dict | None = None,
+        dry_run: bool = False, command: list[str] | None = None) -> int:
+    """Trains (or resumes) the run of `config` in `workdir`; returns the exit status.
+    `overrides`: the fields the command line changed (printed at start, recorded on resume);
+    `dry_run`: print the config, the overrides and the memory estimate, train nothing."""
     out = console or console_lib.Console(progress)
     t_session = time.time()
 
@@ -69,12 +72,27 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
     abstract = jax.eval_shape(lambda: train.init_seeds(trainer))
     device = jax.devices()[0]
     memory_line = checks.check_memory(abstract, config, device)
+    header = [
+        f"vdx.run: {config.get('name') or '(unnamed)'} | env {config.env_name} | learner "
+        f"{config.learner} | {num_seeds} seed(s) | device {device.platform}:{device.id} "
+        f"({device.device_kind}) | matmul precision {jax.config.jax_default_matmul_precision}",
+        "overrides: " + (", ".join(f"{k}={v!r}" for k, v in overrides.items())
+                         if overrides else "none (the config file's values)")]
+    if dry_run:
+        for line in header:
+            out.info(line)
+        for k, v in sorted(ckpt_lib.config_to_dict(config).items()):
+            out.info(f"  {k} = {json.dumps(v, sort_keys=True)}")
+        out.info(f"workdir: {os.path.abspath(workdir)} (not created: --dry-run)")
+        out.info(memory_line)
+        out.info("vdx.run: dry run: nothing trained")
+        return EXIT_OK
 
     # ---- workdir: writable, ours alone, room for a checkpoint (all before anything compiles)
     lock = _claim_workdir(workdir, config, abstract, out)
     try:
         return _run_claimed(config, workdir, out, t_session, trainer, abstract, device,
-                            memory_line)
+                            header + [memory_line], overrides or {}, command)
     finally:
         lock.release()
 
@@ -135,13 +153,25 @@ def io_error(error: BaseException) -> OSError | None:
     return None
 
 
-def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, memory_line) -> int:
+def resume_hint(workdir: str) -> str:
+    """How to resume the run in `workdir`: its --workdir, and --resume where that finds it."""
+    parts = os.path.normpath(workdir).split(os.sep)
+    latest = (len(parts) == 3 and parts[0] == "runs"
+              and os.path.abspath(os.path.dirname(workdir)) == os.path.abspath(
+                  os.path.join("runs", parts[1])))
+    return f"--workdir {workdir}" + (" (or --resume while it is the latest run of the config)"
+                                     if latest else "")
+
+
+def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, header, overrides,
+                 command) -> int:
     num_seeds = config.num_seeds
-    out.info(f"vdx.run: {config.get('name') or '(unnamed)'} | env {config.env_name} | learner "
-             f"{config.learner} | {num_seeds} seed(s) | device {device.platform}:{device.id} "
-             f"({device.device_kind}) | matmul precision {jax.config.jax_default_matmul_precision}")
-    out.info(f"workdir: {os.path.abspath(workdir)}")
-    out.info(memory_line)
+    for line in header[:-1]:
+        out.info(line)
+    out.info(f"workdir: {os.path.abspath(workdir)} (resume: the same command with "
+             f"{resume_hint(workdir)})")
+    out.info(header[-1])
+    groups = log_lib.sweep_groups(config)
     try:
         checkpointer = ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints"),
                                              keep=config.keep_checkpoints)
@@ -158,7 +188,11 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, mem
             # Committed to the device like a restored state, so both compile to the same program.
             state = jax.device_put(train.init_seeds(trainer), device)
             step, wall_before, lines = 0, 0.0, 0
-        log_lib.write_config(workdir, config)
+        if os.path.isfile(os.path.join(workdir, log_lib.CONFIG_FILE)):
+            # the run keeps its own config.json; a resume is recorded beside it
+            log_lib.record_resume(workdir, step, command, log_lib.read_config(workdir), config)
+        else:
+            log_lib.write_config(workdir, config)
         steps_to_env = config.num_envs * config.env_steps_per_train_step
         log = log_lib.RunLog(workdir, config, resume_lines=lines,
                              resume_env_steps=step * steps_to_env, console=out.info)
@@ -177,8 +211,17 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, mem
         out.warn(f"seed {seed} diverged at step {it} ({loss}) before this resume; it stays "
                  f"frozen and out of the means")
 
-    evaluate = jax.jit(jax.vmap(trainer.evaluate))
-    chunk_fns: dict[int, object] = {}
+    evaluate_jit = jax.jit(jax.vmap(trainer.evaluate))
+    compiled: dict = {}
+    compile_seconds = [0.0]  # left out of ETA and steps/s
+
+    def evaluate(state, keys):
+        if "evaluate" not in compiled:
+            t0 = time.time()
+            compiled["evaluate"] = evaluate_jit.lower(state, keys).compile()
+            compile_seconds[0] += time.time() - t0
+        return compiled["evaluate"](state, keys)
+
     total = config.num_train_steps
     last_checkpoint = step if restored is not None else -1
     last_rec = None
@@ -195,9 +238,12 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, mem
         rec = log_lib.record(step, step * steps_to_env, seed_metrics, np.asarray(state.diverged),
                              np.asarray(state.updates), wall(), steps_per_second)
         log.log(rec)
-        done, elapsed = step - start_step, time.time() - t_session
+        done = step - start_step
+        elapsed = time.time() - t_loop - compile_seconds[0]
         eta = (total - step) * elapsed / done if done > 0 else None
         out.info(console_lib.eval_line(rec, eta))
+        for line in console_lib.group_lines(rec, groups):
+            out.info(line)
         return rec
 
     previous_handler = None
@@ -205,15 +251,20 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, mem
         previous_handler = signal.signal(signal.SIGTERM, _raise_interrupt)
     out.start_bar(total, min(step, total))
     doing = "writing metrics.jsonl at step 0"
+    t_loop = time.time()
     try:
         if step == 0 and log.lines == 0:
             last_rec = evaluation({}, None)
         while step < total:
             n = min(config.eval_every, total - step)
-            if n not in chunk_fns:
-                chunk_fns[n] = trainer.sweep_chunk(n)
+            if n not in compiled:
+                t0 = time.time()
+                fn = trainer.sweep_chunk(n)
+                # compiled ahead of time, so that steps/s and the ETA leave compilation out
+                compiled[n] = fn.lower(state).compile() if hasattr(fn, "lower") else fn
+                compile_seconds[0] += time.time() - t0
             t0 = time.time()
-            state, metrics = chunk_fns[n](state)
+            state, metrics = compiled[n](state)
             train_means = {k: np.asarray(v).mean(axis=1) for k, v in metrics.items()}
             step += n
             sps = n / max(time.time() - t0, 1e-9)
@@ -237,8 +288,8 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, mem
         checkpointer.close()
         where = (f"the latest checkpoint is step {last_checkpoint}" if last_checkpoint >= 0
                  else "no checkpoint was written yet")
-        print(f"vdx.run: interrupted at step {step}; {where}; re-run the same command to resume "
-              f"(--workdir {workdir})", file=sys.stderr, flush=True)
+        print(f"vdx.run: interrupted at step {step}; {where}; re-run the same command with "
+              f"{resume_hint(workdir)} to resume", file=sys.stderr, flush=True)
         return EXIT_INTERRUPTED
     except Exception as e:  # noqa: BLE001 - a full or unwritable disk mid-run: one line, exit 4
         problem = io_error(e)
@@ -268,6 +319,8 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, mem
     summary = (f"{step} train steps ({step * steps_to_env} env steps, "
                f"{int(np.max(np.asarray(state.updates)))} gradient updates) in {wall():.1f} s; "
                f"{headline} (mean of {num_seeds - len(diverged)} seed(s)); workdir {workdir}")
+    for line in console_lib.group_lines(last_rec, groups, prefix="vdx.run: grid setting "):
+        print(line, flush=True)
     if diverged:
         which = ", ".join(f"seed {s} at step {it} ({loss})" for s, it, loss in diverged)
         print(f"vdx.run: finished with {len(diverged)} of {num_seeds} seed(s) diverged ({which}; "
