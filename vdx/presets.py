@@ -307,11 +307,12 @@ def gail_settings(c: ml_collections.ConfigDict, num_envs: int, rollout_steps: in
 
 
 def gail_smoke(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
-    """After `config.smoke`: a rollout of 4 envs x 16 steps in minibatches of 32, 2 epochs."""
+    """After `config.smoke`: a rollout of 4 envs x 16 steps in minibatches of 32, 2 epochs, 10
+    iterations, evaluated before and after (the MJX evaluation episodes dominate a CPU smoke)."""
     c = gail_settings(c, num_envs=4, rollout_steps=16, minibatch=32)
     c.gail.epochs = 2
     c.gail.discriminator_hidden = (32, 32)
-    c.num_train_steps = 20
+    c.num_train_steps = 10
     c.eval_every = 10
     return c
 
