@@ -631,6 +631,7 @@ def test_grid_sweep_reported_per_setting(full_run, tiny, tmp_path, capsys):
         assert f"vdx.run: grid setting {label} (1 seed): " in out
         shown = next(x for x in out.splitlines() if x.startswith(f"vdx.run: grid setting {label} "))
         assert f"return={value:.3g}" in shown
+    assert "seed(s) of 2 grid settings: per setting above" in out.splitlines()[-1]
     from vdx import plots
     curves = plots.load_curves(workdir, "eval_return")
     assert [c.setting for c in curves] == ["critic_lr=0.001", "critic_lr=0.0003"]
@@ -671,3 +672,23 @@ def test_wandb_settings_are_config_fields(tiny):
     default = log_lib.wandb_settings(cli.parse_args(["--config", tiny, "--workdir", "w"])[0])
     assert default == {"project": "vdx", "entity": None, "group": None, "tags": None,
                        "name": "tiny"}
+
+
+def test_wandb_init_gets_the_settings(tiny, tmp_path, monkeypatch):
+    """The runner's wandb.init call carries the config's project, entity, group and tags."""
+    import importlib.machinery
+    import sys
+    import types
+    calls = []
+    fake = types.ModuleType("wandb")
+    fake.__spec__ = importlib.machinery.ModuleSpec("wandb", None)
+    fake.util = types.SimpleNamespace(generate_id=lambda: "id123")
+    fake.init = lambda **kwargs: calls.append(kwargs) or types.SimpleNamespace()
+    monkeypatch.setitem(sys.modules, "wandb", fake)
+    config, _, _ = cli.parse_args(["--config", tiny, "--workdir", "w", "--config.wandb=True",
+                                   "--config.wandb_project=uvd-paper", "--config.wandb_group=g",
+                                   "--config.wandb_tags=('x',)"])
+    log_lib._start_wandb(str(tmp_path), config, print)
+    assert len(calls) == 1
+    assert {k: calls[0][k] for k in ("project", "entity", "group", "tags", "id")} == \
+        {"project": "uvd-paper", "entity": None, "group": "g", "tags": ["x"], "id": "id123"}

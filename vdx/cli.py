@@ -1,8 +1,16 @@
 """The vdx runner: `python -m vdx.run --config experiments/<name>.py[:variant] [overrides]`.
 
     python -m vdx.run --config experiments/fetch_push_uvd.py:smoke \\
-        [--config.<field>=<value> ...] [--workdir DIR]
+        [--config.<field>=<value> ...] [--workdir DIR | --workdir latest | --resume] [--dry-run]
+    python -m vdx.run --list
 
+* `--list` the experiment configs (names for --config) and the env names (config.env_name).
+* `--config NAME[:ARG]` the experiment experiments/NAME.py (./experiments, else the
+  repository's); a mistyped name fails with the nearest names.
+* `--dry-run` prints the resolved config, the overrides (fields the command line changed) and
+  the memory estimate, and trains nothing (the workdir is not created).
+* `--resume` (= `--workdir latest`) resumes the newest runs/<config name>/<timestamp> run (a
+  run started without --workdir); the start and the interruption message name the workdir.
 * `--config FILE[:ARG]` an ml_collections config file whose `get_config(ARG)` returns the config
   (ARG: "" / absent = the full experiment, "smoke" = a CPU run of under two minutes). A file
   that does not load (syntax error, an exception, no get_config) or returns no vdx config
@@ -15,7 +23,9 @@
   leading axis of the TrainState, seed i's key is `split(key(config.seed), S)[i]`.
 * `--workdir DIR` (default `runs/<config.name>/<UTC timestamp>`). Re-running the same command
   on the same workdir resumes from its latest checkpoint; `--workdir DIR` alone (no --config)
-  resumes with the config stored in DIR/config.json. See `vdx.checkpoint.RESUMABLE_FIELDS` for
+  resumes with the config stored in DIR/config.json plus the overrides of its latest resume
+  (config.json is never rewritten; every resume appends time, step, command and overrides to
+  DIR/resumes.jsonl). See `vdx.checkpoint.RESUMABLE_FIELDS` for
   the fields that may change on resume (e.g. a larger `num_train_steps` extends a run). One
   process per workdir: a second one is refused, naming the first (DIR/vdx.lock); the lock of a
   killed process is taken over. Checkpoints are verified against their checksums on restore; a
@@ -37,7 +47,12 @@ checkpoint. A seed whose losses or parameters turn non-finite is frozen by the t
 runner reports it once (seed, step, loss), leaves it out of the means and goes on with the
 others.
 
-Files in the workdir: config.json, metrics.jsonl, events.out.tfevents.* (TensorBoard),
+Steps/s and the ETA leave compilation out (the programs are compiled ahead of time). A grid
+sweep (`config.sweep`) is also reported per setting (one line per setting after each evaluation
+and at the end). Weights & Biases: `config.wandb` with `wandb_project`, `wandb_entity`,
+`wandb_group`, `wandb_tags`.
+
+Files in the workdir: config.json, resumes.jsonl, metrics.jsonl, events.out.tfevents.* (TensorBoard),
 checkpoints/<step>/ (see vdx.checkpoint; with checksums.json), vdx.lock, wandb/ when
 `config.wandb` and wandb is installed.
 

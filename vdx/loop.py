@@ -318,7 +318,9 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, hea
     headline = console_lib.headline(last_rec) or "no evaluation"
     summary = (f"{step} train steps ({step * steps_to_env} env steps, "
                f"{int(np.max(np.asarray(state.updates)))} gradient updates) in {wall():.1f} s; "
-               f"{headline} (mean of {num_seeds - len(diverged)} seed(s)); workdir {workdir}")
+               f"{headline} (mean of {num_seeds - len(diverged)} seed(s)"
+               f"{f' of {len(groups)} grid settings: per setting above' if groups else ''}); "
+               f"workdir {workdir}")
     for line in console_lib.group_lines(last_rec, groups, prefix="vdx.run: grid setting "):
         print(line, flush=True)
     if diverged:

@@ -1,7 +1,9 @@
 """`python -m vdx.plot RUN_DIR [RUN_DIR ...] [--out FILE.png] [--metric M] [--labels ...]`
 
 Learning curves (mean and min-max range over seeds against environment steps), one line per run
-labelled by its config name (or --labels). Writes FILE.png (default: RUN_DIR/<metric>.png for
+(per setting for a grid sweep) labelled by its config name (or --labels; repeated names: the
+config fields the runs differ in, else the workdir name), the legend below the axes, reference
+lines where the env defines them (the cliff walk's optimum and cliff path). Writes FILE.png (default: RUN_DIR/<metric>.png for
 one run, ./<metric>.png for several) and prints its path. Exit status 2 on a bad argument.
 """
 
