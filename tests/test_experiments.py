@@ -67,7 +67,9 @@ def test_smoke_variant_trains(path, tmp_path):
     assert records[-1]["seeds"] == config.num_seeds  # no seed diverged
     assert "vdx.run: finished:" in proc.stdout
     if _first_of_its_env(path):  # vdx.render, once per env: a strip / video, or a clear refusal
-        rendered = run_cli("vdx.render", workdir, "--out", str(tmp_path / "episode.mp4"))
+        # 30 steps: a 1000-step locomotion episode takes minutes to render on a CPU
+        rendered = run_cli("vdx.render", workdir, "--out", str(tmp_path / "episode.mp4"),
+                           "--max-steps", "30")
         if config.env_name == "CliffWalk":  # always renders (an image strip)
             assert rendered.returncode == 0, rendered.stderr[-3000:]
         if rendered.returncode == 0:

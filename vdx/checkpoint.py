@@ -53,7 +53,8 @@ CHECKSUMS_FILE = "checksums.json"
 # checkpoint_every, keep_checkpoints, wandb, devices or name change; eval_every and
 # eval_episodes change what is measured (and where chunks end), never what is trained.
 RESUMABLE_FIELDS = ("num_train_steps", "eval_every", "eval_episodes", "checkpoint_every",
-                    "keep_checkpoints", "wandb", "devices", "name")
+                    "keep_checkpoints", "wandb", "wandb_project", "wandb_entity", "wandb_group",
+                    "wandb_tags", "devices", "name")
 
 
 class CheckpointMismatch(ValueError):

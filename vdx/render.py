@@ -30,7 +30,8 @@ class RenderError(RuntimeError):
     pass
 
 
-def rollout(config, step: int, policy, env, seed_index: int = 0, num_seeds: int | None = None):
+def rollout(config, step: int, policy, env, seed_index: int = 0, num_seeds: int | None = None,
+            max_steps: int | None = None):
     """Frames (list of HxWx3 uint8) and (return, success_any, success_final) of one episode of
     `policy(obs, goal) -> action` (e.g. `vdx.train.seed_policy`)."""
     from vdx import loop
@@ -44,7 +45,7 @@ def rollout(config, step: int, policy, env, seed_index: int = 0, num_seeds: int 
 
     frames = [np.asarray(env.render(state))]
     ret, reached, final = 0.0, 0.0, 0.0
-    for _ in range(env.episode_length):
+    for _ in range(env.episode_length if max_steps is None else min(max_steps, env.episode_length)):
         state = act_and_step(state)
         frames.append(np.asarray(env.render(state)))
         ret += float(state.reward)
@@ -123,7 +124,7 @@ def output_kind(out: str | None) -> str | None:
 
 
 def render_run(run_dir: str, out: str | None = None, seed_index: int = 0, fps: int = 25,
-               log=print) -> str:
+               log=print, max_steps: int | None = None) -> str:
     from vdx import checkpoint as ckpt_lib
     from vdx import checks, train
     from vdx import logging as log_lib
@@ -165,7 +166,8 @@ def render_run(run_dir: str, out: str | None = None, seed_index: int = 0, fps: i
     state, meta = restored
     step = meta["step"]
     policy = train.seed_policy(trainer, state, seed_index)
-    frames, (ret, reached, final) = rollout(config, step, policy, env, seed_index)
+    frames, (ret, reached, final) = rollout(config, step, policy, env, seed_index,
+                                            max_steps=max_steps)
 
     if kind is None:
         kind = "png" if config.env_name in STRIP_ENVS or not can_write_mp4() else "mp4"
@@ -195,12 +197,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=None, help="output .mp4 or .png")
     parser.add_argument("--seed-index", type=int, default=0)
     parser.add_argument("--fps", type=int, default=25)
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="render at most this many steps of the episode (default: all)")
     args = parser.parse_args(argv)
+    if args.max_steps is not None and args.max_steps < 1:
+        print(f"vdx.render: error: --max-steps={args.max_steps} is invalid: accepted: an integer "
+              f">= 1", file=sys.stderr)
+        return 2
     # headless MuJoCo rendering: EGL (NVIDIA on a GPU machine, Mesa's software EGL on a CPU one);
     # must be chosen before mujoco is imported; MUJOCO_GL=osmesa overrides it.
     os.environ.setdefault("MUJOCO_GL", "egl")
     try:
-        out = render_run(args.run_dir, args.out, args.seed_index, args.fps)
+        out = render_run(args.run_dir, args.out, args.seed_index, args.fps,
+                         max_steps=args.max_steps)
     except RenderError as e:
         print(f"vdx.render: error: {e}", file=sys.stderr)
         return 2
