@@ -460,6 +460,8 @@ def _check_arrays(arrays: dict[str, np.ndarray], path: str) -> None:
 def make_named_env(demos: Demonstrations):
     """`envs.make(env_name, **env_kwargs)` of the file; DemoError when that env cannot be built."""
     import envs
+    from vdx import checks
+    checks.import_mjx_quietly()  # (mujoco-mjx's "Failed to import warp" lines are not the user's)
     try:
         return envs.make(demos.env_name, **demos.env_kwargs)
     except ValueError as e:
