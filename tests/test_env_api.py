@@ -52,7 +52,12 @@ def compiled(name):
     return Compiled(name)
 
 
-NAMES = envs.names()
+# Every env but the MJX locomotion family, whose API (jit, vmap, auto reset, truncation, types) is
+# checked by tests/test_locomotion.py from one compiled rollout per env (its Humanoid and Ant
+# programs take minutes to compile on a CPU and run there outside the CI command).
+LOCOMOTION = {"HalfCheetah", "HalfCheetah-NonExploitable", "Hopper", "Walker2d", "Ant",
+              "Humanoid", "Humanoid-NonExploitable"}
+NAMES = [name for name in envs.names() if name not in LOCOMOTION]
 
 
 def _check_types(state: State):
