@@ -22,12 +22,18 @@ def _env_name(path: str) -> str:
     return cli.parse_args(["--config", os.path.join(REPO, path)])[0].env_name
 
 
+# Locomotion smoke runs beyond one per env family also run outside the CI command (the suite's
+# 30-minute budget on 2 cores): halfcheetah_vdi trains in CI; the td3 expert and gail configs on
+# HalfCheetah run with -m heavy (their learners are trained in CI on the point mass).
+HEAVY_SMOKE = ("halfcheetah_expert.py", "halfcheetah_gail.py")
+
+
 def _smoke_marks(path: str) -> list:
     """MJX smoke runs take ~1-4 min each on a 2-core CPU (compilation): marked slow, still run by
     the CI command (deselect with -m "not slow"). Humanoid's take longer (its MJX step compiles
     for minutes): marked heavy, outside the CI command; run them with -m heavy."""
     env = _env_name(path)
-    if env.startswith("Humanoid"):
+    if env.startswith("Humanoid") or os.path.basename(path) in HEAVY_SMOKE:
         return [pytest.mark.heavy]
     if env.startswith(("Fetch", "HalfCheetah", "Hopper", "Walker2d", "Ant")):
         return [pytest.mark.slow]
