@@ -13,6 +13,8 @@ import math
 
 import ml_collections
 
+from vdx.precision import PRECISIONS
+
 # Every field with a fixed set of accepted values, and those values: the one list of each
 # (the modules that implement them check against these). The learners are the registry
 # `vdx.agents.LEARNERS`; the sweepable names are each learner's `HYPERPARAMETERS` plus the
@@ -33,6 +35,10 @@ CHOICES = {
     "vdi.state_density_on": ("future", "state"),  # d trained on: code / Algorithm 2
     "gail.discriminator_input": ("state", "state_action"),  # D(s) or D(s, a)
     "gail.reward": ("positive", "negative", "logit"),  # -log(1 - D) | log D | log D - log(1 - D)
+    # per-network matmul precision (vdx/precision.py): global = config.matmul_precision
+    "actor_precision": PRECISIONS,
+    "critic_precision": PRECISIONS,
+    "flow_precision": PRECISIONS,  # UVD's and VDI's flows (log F, exp(log F) in the target)
     "matmul_precision": ("default", "high", "highest", "bfloat16", "tensorfloat32", "float32",
                          "bfloat16_3x", "fastest"),
 }
@@ -56,6 +62,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.num_envs = 1
     c.env_steps_per_train_step = 1
     c.updates_per_train_step = 1
+    c.update_unroll = 1  # scan unroll of the updates of a train step (speed only, same updates)
     c.num_train_steps = 2_000_000
     c.replay_size = 1_500_000
     c.min_replay_size = 1_000  # no gradient update before this many transitions are stored
@@ -80,6 +87,10 @@ def base_config() -> ml_collections.ConfigDict:
     c.activation = "leaky_relu"
     c.critic_output = ""  # "" = the learner's CRITIC_OUTPUT: tanh for td3/her, linear for uvd
     c.critic_output_scale = 50.0
+    # Matmul precision per network (vdx/precision.py): global | float32 | tf32 | bf16
+    c.actor_precision = "global"
+    c.critic_precision = "global"
+    c.flow_precision = "global"
     c.eval_policy = "online"  # online | target: the actor evaluated (and rendered)
     c.observation_normalizer = ""  # "" | fetch_slide: how observations and goals enter networks
 
@@ -291,6 +302,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
             _fail(field, value, f"accepted: {', '.join(repr(a) if not a else a for a in accepted)}"
                                 f"{nearest(str(value), accepted)}")
     for field in ("num_seeds", "num_envs", "env_steps_per_train_step", "updates_per_train_step",
+                  "update_unroll",
                   "num_train_steps", "replay_size", "batch_size", "policy_delay", "target_delay",
                   "eval_every",
                   "eval_episodes", "keep_checkpoints", "uvd.density_window", "uvd.flow_layers"):

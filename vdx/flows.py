@@ -71,6 +71,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vdx.precision import matmul
+
 __all__ = [
     "FlowParams",
     "init",
@@ -175,17 +177,17 @@ def _init_impl(key, x_dim, context_dim, num_layers, hidden_sizes, masks) -> Flow
 # --------------------------------------------------------------------------- core
 
 
-def _conditioner(mlp: list, h: jax.Array):
+def _conditioner(mlp: list, h: jax.Array, precision: str):
     for layer in mlp[:-1]:
-        h = jax.nn.leaky_relu(h @ layer["w"] + layer["b"], _LEAKY_SLOPE)
-    out = h @ mlp[-1]["w"] + mlp[-1]["b"]
+        h = jax.nn.leaky_relu(matmul(h, layer["w"], precision) + layer["b"], _LEAKY_SLOPE)
+    out = matmul(h, mlp[-1]["w"], precision) + mlp[-1]["b"]
     s_raw, t = jnp.split(out, 2, axis=-1)
     return jnp.tanh(s_raw), t
 
 
-def _layer_st(mlp, mask, x, context):
+def _layer_st(mlp, mask, x, context, precision):
     """Masked log-scale and shift of one coupling layer (zero on kept dims)."""
-    s, t = _conditioner(mlp, jnp.concatenate([x * mask, context], axis=-1))
+    s, t = _conditioner(mlp, jnp.concatenate([x * mask, context], axis=-1), precision)
     free = 1.0 - mask
     return s * free, t * free
 
@@ -211,7 +213,7 @@ def _prepare(params: FlowParams, x, context):
     return x, context, masks
 
 
-def normalize_and_log_det(params: FlowParams, x, context):
+def normalize_and_log_det(params: FlowParams, x, context, precision: str = "global"):
     """Normalising map ``z = f(x; c)`` and per-dimension ``sum_k s_{k,d}`` (both ``(..., D)``).
 
     ``log_det.sum(-1) = log|det df/dx|``.
@@ -219,44 +221,46 @@ def normalize_and_log_det(params: FlowParams, x, context):
     x, context, masks = _prepare(params, x, context)
     log_det = jnp.zeros_like(x)
     for k, mlp in enumerate(params.layers):
-        s, t = _layer_st(mlp, masks[k], x, context)
+        s, t = _layer_st(mlp, masks[k], x, context, precision)
         x = (x + t) * jnp.exp(s)
         log_det = log_det + s
     return x, log_det
 
 
-def normalize(params: FlowParams, x, context) -> jax.Array:
+def normalize(params: FlowParams, x, context, precision: str = "global") -> jax.Array:
     """Normalising map data -> base noise, ``z = f(x; c)``, shape ``(..., D)``."""
-    return normalize_and_log_det(params, x, context)[0]
+    return normalize_and_log_det(params, x, context, precision)[0]
 
 
-def denormalize(params: FlowParams, z, context) -> jax.Array:
+def denormalize(params: FlowParams, z, context, precision: str = "global") -> jax.Array:
     """Generative map base noise -> data, ``x = f^{-1}(z; c)``, shape ``(..., D)``."""
     x, context, masks = _prepare(params, z, context)
     for k in reversed(range(len(params.layers))):
-        s, t = _layer_st(params.layers[k], masks[k], x, context)
+        s, t = _layer_st(params.layers[k], masks[k], x, context, precision)
         x = x * jnp.exp(-s) - t
     return x
 
 
-def log_prob_terms(params: FlowParams, x, context) -> jax.Array:
+def log_prob_terms(params: FlowParams, x, context, precision: str = "global") -> jax.Array:
     """Per-dimension log-density terms ``(..., D)``; their sum is ``log p(x | c)``.
 
     Term ``d`` is ``log N(z_d; 0, 1) + sum_k s_{k,d}`` with ``z = f(x; c)``, in x's order.
     """
-    z, log_det = normalize_and_log_det(params, x, context)
+    z, log_det = normalize_and_log_det(params, x, context, precision)
     return -0.5 * jnp.square(z) - _HALF_LOG_2PI + log_det
 
 
-def log_prob(params: FlowParams, x, context, reduce: str = "sum") -> jax.Array:
-    """``log p(x | c)`` (``reduce="sum"``) or averaged logits ``log p(x | c) / D`` (``"mean"``, App. D)."""
+def log_prob(params: FlowParams, x, context, reduce: str = "sum",
+             precision: str = "global") -> jax.Array:
+    """``log p(x | c)`` (``reduce="sum"``) or averaged logits ``log p(x | c) / D`` (``"mean"``, App. D);
+    the conditioners multiply at `precision` (`vdx.precision.PRECISIONS`)."""
     if reduce not in ("sum", "mean"):
         raise ValueError(f'reduce must be "sum" or "mean", got {reduce!r}')
-    terms = log_prob_terms(params, x, context)
+    terms = log_prob_terms(params, x, context, precision)
     return terms.sum(-1) if reduce == "sum" else terms.mean(-1)
 
 
-def sample(params: FlowParams, key, context, n: int) -> jax.Array:
+def sample(params: FlowParams, key, context, n: int, precision: str = "global") -> jax.Array:
     """Draw ``n`` samples per context: ``(n, *context.shape[:-1], D)``.
 
     The base noise is ``jax.random.normal(key, (n, *context.shape[:-1], D), dtype)``
@@ -273,4 +277,4 @@ def sample(params: FlowParams, key, context, n: int) -> jax.Array:
         dtype = jnp.float32
     batch = context.shape[:-1]
     z = jax.random.normal(key, (int(n), *batch, d), dtype)
-    return denormalize(params, z, context)
+    return denormalize(params, z, context, precision)

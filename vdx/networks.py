@@ -7,7 +7,8 @@
   density is unbounded above) or `scale * tanh(x)` (TD3 and HER: [-50, 50], appendix A).
 
 Networks are flax.linen modules; their parameters are plain pytrees and all calls go through
-`module.apply({"params": p}, ...)`, so learners stay pure functions over pytrees.
+`module.apply({"params": p}, ...)`, so learners stay pure functions over pytrees. Every layer
+multiplies at the module's `precision` (`vdx.precision`: "global", "float32", "tf32", "bf16").
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from typing import Callable, Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+
+from vdx import precision as precision_lib
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "leaky_relu": lambda x: nn.leaky_relu(x, negative_slope=0.01),  # torch's default slope
@@ -43,15 +46,17 @@ class MLP(nn.Module):
     output_size: int
     activation: str = "leaky_relu"
     last_layer_std: float | None = None  # None: the default (lecun normal) init
+    precision: str = "global"  # matmul precision of every layer (`vdx.precision.PRECISIONS`)
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         act = activation(self.activation)
+        dot_general = precision_lib.dot_general(self.precision)
         for size in self.hidden_sizes:
-            x = act(nn.Dense(size)(x))
+            x = act(nn.Dense(size, dot_general=dot_general)(x))
         if self.last_layer_std is None:
-            return nn.Dense(self.output_size)(x)
-        return nn.Dense(self.output_size,
+            return nn.Dense(self.output_size, dot_general=dot_general)(x)
+        return nn.Dense(self.output_size, dot_general=dot_general,
                         kernel_init=nn.initializers.normal(self.last_layer_std),
                         bias_init=nn.initializers.zeros)(x)
 
@@ -63,11 +68,12 @@ class Actor(nn.Module):
     hidden_sizes: Sequence[int] = (400, 400)
     activation: str = "leaky_relu"
     last_layer_std: float = 0.01
+    precision: str = "global"
 
     @nn.compact
     def __call__(self, state: jax.Array) -> jax.Array:
         return jnp.tanh(MLP(self.hidden_sizes, self.action_size, self.activation,
-                            self.last_layer_std)(state))
+                            self.last_layer_std, self.precision)(state))
 
 
 class Critic(nn.Module):
@@ -77,10 +83,12 @@ class Critic(nn.Module):
     activation: str = "leaky_relu"
     output: str = "linear"
     output_scale: float = 50.0
+    precision: str = "global"
 
     @nn.compact
     def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
-        q = MLP(self.hidden_sizes, 1, self.activation)(jnp.concatenate([state, action], -1))[..., 0]
+        q = MLP(self.hidden_sizes, 1, self.activation,
+                precision=self.precision)(jnp.concatenate([state, action], -1))[..., 0]
         if self.output == "tanh":
             return self.output_scale * jnp.tanh(q)
         if self.output != "linear":
@@ -95,9 +103,11 @@ class TwinCritic(nn.Module):
     activation: str = "leaky_relu"
     output: str = "linear"
     output_scale: float = 50.0
+    precision: str = "global"
 
     @nn.compact
     def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
         twin = nn.vmap(Critic, variable_axes={"params": 0}, split_rngs={"params": True},
                        in_axes=None, out_axes=0, axis_size=2)
-        return twin(self.hidden_sizes, self.activation, self.output, self.output_scale)(state, action)
+        return twin(self.hidden_sizes, self.activation, self.output, self.output_scale,
+                    self.precision)(state, action)

@@ -234,7 +234,8 @@ class Trainer:
 
         def run(state):
             state, metrics = jax.lax.scan(functools.partial(self._update, rollout=rollout),
-                                          state, None, length=c.updates_per_train_step)
+                                          state, None, length=c.updates_per_train_step,
+                                          unroll=c.update_unroll)
             return state, self.learner.summarize(metrics)
 
         def skip(state):

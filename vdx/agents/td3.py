@@ -102,9 +102,11 @@ def make_actor_critic(config: ml_collections.ConfigDict, env: envs.Env,
         from envs.fetch import slide_normalize  # (MuJoCo imported only where it is used)
         normalize = slide_normalize
     return ActorCritic(
-        actor=networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation),
+        actor=networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation,
+                             precision=c.actor_precision),
         critic=networks.TwinCritic(tuple(c.critic_hidden), c.activation,
-                                   c.critic_output or default_critic_output, c.critic_output_scale),
+                                   c.critic_output or default_critic_output, c.critic_output_scale,
+                                   precision=c.critic_precision),
         actor_optimizer=optim.make_optimizer(c.optimizer, c.actor_lr),
         critic_optimizer=optim.make_optimizer(c.optimizer, c.critic_lr),
         gamma=c.gamma, tau=c.tau, policy_delay=c.policy_delay, target_delay=c.target_delay,

@@ -46,16 +46,19 @@ CRITIC_OUTPUT = "linear"  # densities are unbounded above: no tanh head
 
 
 def flow_nll(flow_params: flows.FlowParams, target: jax.Array, context: jax.Array,
-             weight: jax.Array) -> jax.Array:
+             weight: jax.Array, precision: str = "global") -> jax.Array:
     """-mean(w * log F(target | context)), log F the full (summed) log density."""
-    return -jnp.mean(weight * flows.log_prob(flow_params, target, context, reduce="sum"))
+    return -jnp.mean(weight * flows.log_prob(flow_params, target, context, reduce="sum",
+                                             precision=precision))
 
 
 def density_value(flow_params: flows.FlowParams, target: jax.Array, context: jax.Array,
-                  reward_factor: jax.Array, average_logits: bool) -> jax.Array:
+                  reward_factor: jax.Array, average_logits: bool,
+                  precision: str = "global") -> jax.Array:
     """reward_factor * exp(log F(target | context)), the scaled density used as a lower bound."""
     reduce = "mean" if average_logits else "sum"
-    return reward_factor * jnp.exp(flows.log_prob(flow_params, target, context, reduce=reduce))
+    return reward_factor * jnp.exp(flows.log_prob(flow_params, target, context, reduce=reduce,
+                                                  precision=precision))
 
 
 def bounded_target(bootstrap: jax.Array, density: jax.Array,
@@ -117,8 +120,8 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         if u.spatial_smoothing:
             target = target + u.spatial_smoothing * jax.random.normal(noise_key, target.shape)
         flow, flow_opt, nll, _ = optim.gradient_step(
-            lambda f: (flow_nll(f, target, context, sample.weight), None), state.flow,
-            state.flow_opt, flow_optimizer)
+            lambda f: (flow_nll(f, target, context, sample.weight, c.flow_precision), None),
+            state.flow, state.flow_opt, flow_optimizer)
         refresh = (update_index + 1) % u.flow_target_period == 0
         target_flow = jax.tree.map(lambda new, old: jnp.where(refresh, new, old), flow,
                                    state.target_flow)
@@ -137,7 +140,7 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         def target_fn(bootstrap, s2, next_action):
             density = density_value(state.target_flow, bound_at,
                                     jnp.concatenate([s2, next_action], -1), u.reward_factor,
-                                    u.average_logits)
+                                    u.average_logits, c.flow_precision)
             target = bounded_target(bootstrap, density, u.temporal_smoothing)
             return target, {"flow_nll": nll,
                             "bound_active_fraction": jnp.mean((density > bootstrap)

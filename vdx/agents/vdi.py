@@ -65,6 +65,7 @@ from flax import struct
 
 import envs
 from vdx import checks, flows, networks, optim
+from vdx import precision as precision_lib
 from vdx.agents.base import Learner, Sample
 
 HYPERPARAMETERS = {"actor_lr": "actor_lr", "critic_lr": "critic_lr", "flow_lr": "vdi.flow_lr"}
@@ -213,15 +214,17 @@ def offset_ratio(gamma: float, num_features: int, discount: str = "gamma^N") -> 
     return float(gamma) ** num_features if discount == "gamma^N" else float(gamma)
 
 
-def log_density(flow: flows.FlowParams, x: jax.Array, context: jax.Array | None) -> jax.Array:
+def log_density(flow: flows.FlowParams, x: jax.Array, context: jax.Array | None,
+                precision: str = "global") -> jax.Array:
     """Averaged logits (appendix D): mean over dimensions of the per-dimension log terms."""
-    return flows.log_prob(flow, x, context, reduce="mean")
+    return flows.log_prob(flow, x, context, reduce="mean", precision=precision)
 
 
 def future_density(flow: flows.FlowParams, goal: jax.Array, state: jax.Array,
-                   action: jax.Array) -> jax.Array:
+                   action: jax.Array, precision: str = "global") -> jax.Array:
     """f = exp(mean-logit log F(s_bar - s | s, a))."""
-    return jnp.exp(log_density(flow, goal - state, jnp.concatenate([state, action], -1)))
+    return jnp.exp(log_density(flow, goal - state, jnp.concatenate([state, action], -1),
+                               precision))
 
 
 def critic_target(td: jax.Array, density: jax.Array, temporal_smoothing: float) -> jax.Array:
@@ -261,14 +264,16 @@ class GoalCritic(nn.Module):
     activation: str = "leaky_relu"
     bias: float = -1.0
     divisor: float = 10.0
+    precision: str = "global"  # vdx.precision.PRECISIONS
 
     @nn.compact
     def __call__(self, state, action, goal):
         act = networks.activation(self.activation)
+        dot_general = precision_lib.dot_general(self.precision)
         x = jnp.concatenate([state, action, goal - state], -1)
         for size in self.hidden_sizes:
-            x = act(nn.Dense(size)(x))
-        q = nn.Dense(1, kernel_init=nn.initializers.normal(0.01),
+            x = act(nn.Dense(size, dot_general=dot_general)(x))
+        q = nn.Dense(1, dot_general=dot_general, kernel_init=nn.initializers.normal(0.01),
                      bias_init=nn.initializers.constant(self.bias))(x)[..., 0]
         return q / self.divisor
 
@@ -280,13 +285,14 @@ class TwinGoalCritic(nn.Module):
     activation: str = "leaky_relu"
     bias: float = -1.0
     divisor: float = 10.0
+    precision: str = "global"
 
     @nn.compact
     def __call__(self, state, action, goal):
         twin = nn.vmap(GoalCritic, variable_axes={"params": 0}, split_rngs={"params": True},
                        in_axes=None, out_axes=0, axis_size=2)
-        return twin(self.hidden_sizes, self.activation, self.bias, self.divisor)(state, action,
-                                                                                 goal)
+        return twin(self.hidden_sizes, self.activation, self.bias, self.divisor,
+                    self.precision)(state, action, goal)
 
 
 @struct.dataclass
@@ -316,12 +322,14 @@ def refresh_period(update_index: jax.Array, v: ml_collections.ConfigDict) -> jax
 def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     c, v = config, config.vdi
     demos = load_demonstrations(c, env)
-    actor = networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation)
+    actor = networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation,
+                           precision=c.actor_precision)
     order, low, high = fit_state_space(c, env, demos.states, actor)
     order = tuple(int(i) for i in order)
     n = len(order)
     critic = TwinGoalCritic(tuple(c.critic_hidden), c.activation, v.critic_output_bias,
-                            v.critic_output_divisor)
+                            v.critic_output_divisor, precision=c.critic_precision)
+    fp = c.flow_precision
     actor_optimizer = optim.make_optimizer(c.optimizer, c.actor_lr)
     critic_optimizer = optim.make_optimizer(c.optimizer, c.critic_lr)
     flow_optimizer = optim.make_optimizer(c.optimizer, v.flow_lr, v.flow_weight_decay)
@@ -373,7 +381,7 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         """F', d' <- F, d and the demo weights from d', every refresh_period updates."""
         def do(state):
             target = jax.tree.map(jnp.copy, state.flows)
-            density = jnp.exp(log_density(target["d"], norm(state, raw_demos), None))
+            density = jnp.exp(log_density(target["d"], norm(state, raw_demos), None, fp))
             return state.replace(target_flows=target,
                                  demo_weights=demo_weights(density, v.density_factor))
         return jax.lax.cond(update_index % refresh_period(update_index, v) == 0, do,
@@ -388,8 +396,8 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         d_on = y if v.state_density_on == "future" else s
 
         def loss(p):
-            nll_f = -jnp.mean(log_density(p["F"], y - s, jnp.concatenate([s, a], -1)))
-            nll_d = -jnp.mean(log_density(p["d"], d_on, None))
+            nll_f = -jnp.mean(log_density(p["F"], y - s, jnp.concatenate([s, a], -1), fp))
+            nll_d = -jnp.mean(log_density(p["d"], d_on, None, fp))
             return nll_f + nll_d, (nll_f, nll_d)
 
         params, opt, total, (nll_f, nll_d) = optim.gradient_step(loss, state.flows,
@@ -407,7 +415,7 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         alive = 1.0 - batch.terminated
         td = c.gamma * alive * jnp.min(critic.apply({"params": state.target_critic}, s2, a2,
                                                     goal), axis=0)
-        f = future_density(state.target_flows["F"], goal, s, batch.action)
+        f = future_density(state.target_flows["F"], goal, s, batch.action, fp)
         y = jax.lax.stop_gradient(alive * critic_target(td, f, v.temporal_smoothing))
 
         def loss(p):
