@@ -1,22 +1,32 @@
-"""Training throughput of one config on the device it runs on.
+"""Training throughput of a config on the device it runs on.
 
-For each (seeds per process, parallel envs per seed): compile time of the sweep chunk, then the
-wall-clock of warm chunks -> train steps/s, env steps/s, gradient updates/s (all seeds together
-and per seed), and the device's peak memory. Prints a table and writes JSON.
+For each variant (a named set of config overrides) x seeds per process x parallel envs per
+seed: compile time of the sweep chunk, then the wall-clock of warm chunks -> env steps/s and
+gradient updates/s (all seeds together and per seed), and the device's peak memory. Prints a
+table and writes JSON, one row per measurement, each row naming its learner, variant, overrides,
+seeds and updates_per_s.
 
-    python benchmarks/throughput.py --config experiments/fetch_push_uvd.py \
-        --seeds 1 4 16 64 --envs 1 16 --chunk 200 --out throughput.json
+    python benchmarks/throughput.py --config experiments/fetch_push_her.py --seeds 1 16 \
+        --envs 16 --variant float32:critic_precision=float32,actor_precision=float32 \
+        --variant bf16:critic_precision=bf16,actor_precision=bf16 --out throughput.json
 
-`--set key=value` overrides config fields exactly as the runner's `--config.key=value` does
-(parsed by `vdx.cli.parse_args`; e.g. `--set updates_per_train_step=16`); by default
+`--set key=value` overrides config fields for every variant, exactly as the runner's
+`--config.key=value` does (parsed by `vdx.cli.parse_args`); by default
 `updates_per_train_step` follows `num_envs * env_steps_per_train_step` (one env step per update,
-the authors' ratio) unless set.
+the authors' ratio) unless set. `--append` adds the rows to an existing JSON file (one file
+gathers the runs of several processes, e.g. under different XLA_FLAGS, which are recorded per
+row). `--compile-threads N` compiles the programs N at a time before any is timed (their
+compile_s are then concurrent and marked so; leave it at 1 for compile times to report).
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
+import datetime
 import json
+import os
+import subprocess
 import time
 
 import jax
@@ -24,22 +34,57 @@ import numpy as np
 
 from vdx import cli, train
 
+PRECISION_FIELDS = ("actor_precision", "critic_precision", "flow_precision", "matmul_precision")
+
 
 def peak_memory_bytes() -> int | None:
     stats = jax.devices()[0].memory_stats() or {}
     return stats.get("peak_bytes_in_use")
 
 
-def measure(c, seeds: int, envs: int, chunk: int, repeats: int) -> dict:
+def commit() -> str:
+    """The git commit of the code measured ($VDX_COMMIT where the tree is no git checkout)."""
+    if os.environ.get("VDX_COMMIT"):
+        return os.environ["VDX_COMMIT"]
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def parse_variant(text: str) -> tuple[str, list[str]]:
+    """"name:key=value,key=value" -> (name, ["key=value", ...]); "name" alone: no overrides."""
+    name, _, rest = text.partition(":")
+    return name, [item for item in rest.split(",") if item]
+
+
+def build(config_path: str, overrides: list[str], seeds: int, envs: int):
+    """(config, trainer) for one measurement: `overrides` as `--config.` items."""
+    c, _, _ = cli.parse_args(["--config", config_path] + [f"--config.{o}" for o in overrides])
     c = c.copy_and_resolve_references()
     c.num_seeds, c.num_envs = seeds, envs
-    trainer = train.make_train(c)
-    state = train.init_seeds(trainer)
-    run = trainer.sweep_chunk(chunk)
+    if not any(o.startswith("updates_per_train_step=") for o in overrides):
+        c.updates_per_train_step = envs * c.env_steps_per_train_step
+    return c, train.make_train(c)
+
+
+def compile_chunk(trainer, chunk: int):
+    """(compiled sweep chunk, seconds): compiled for the abstract seed-stacked state."""
+    abstract = jax.eval_shape(lambda: train.init_seeds(trainer))
     start = time.perf_counter()
-    compiled = run.lower(state).compile()
-    compile_s = time.perf_counter() - start
-    state, _ = compiled(state)  # first call (warm-up; the buffer may still be below min replay)
+    compiled = trainer.sweep_chunk(chunk).lower(abstract).compile()
+    return compiled, time.perf_counter() - start
+
+
+def time_chunks(trainer, compiled, repeats: int) -> tuple[float, bool]:
+    """Median seconds of `repeats` warm chunks and whether the losses stayed finite. Warm-up
+    chunks run until every seed has started its updates (the buffer past min_replay_size),
+    then one more, so every timed train step makes its updates."""
+    state = train.init_seeds(trainer)
+    while int(np.min(np.asarray(state.updates))) == 0:
+        state, _ = compiled(state)
+    state, _ = compiled(state)
     jax.block_until_ready(state)
     times = []
     for _ in range(repeats):
@@ -47,51 +92,80 @@ def measure(c, seeds: int, envs: int, chunk: int, repeats: int) -> dict:
         state, metrics = compiled(state)
         jax.block_until_ready(state)
         times.append(time.perf_counter() - start)
-    seconds = float(np.median(times))
+    finite = all(bool(np.all(np.isfinite(np.asarray(v)))) for k, v in metrics.items()
+                 if k.endswith("_loss") or k.endswith("_nll"))
+    del state
+    return float(np.median(times)), finite
+
+
+def row(c, variant: str, overrides: list[str], chunk: int, compile_s: float, seconds: float,
+        finite: bool, concurrent_compile: bool) -> dict:
+    seeds, envs = c.num_seeds, c.num_envs
     env_steps = chunk * c.env_steps_per_train_step * envs * seeds
     updates = chunk * c.updates_per_train_step * seeds
-    return {"seeds": seeds, "envs_per_seed": envs, "chunk": chunk,
-            "updates_per_train_step": c.updates_per_train_step, "compile_s": compile_s,
-            "chunk_s": seconds, "train_steps_per_s_per_seed": chunk / seconds,
-            "env_steps_per_s": env_steps / seconds, "updates_per_s": updates / seconds,
-            "updates_per_s_per_seed": updates / seconds / seeds,
-            "peak_memory_bytes": peak_memory_bytes(),
-            "finite": bool(np.all(np.isfinite(np.asarray(metrics["critic_loss"]))))}
+    return {"learner": c.learner, "env": c.env_name, "variant": variant, "overrides": overrides,
+            "seeds": seeds, "envs_per_seed": envs, "chunk": chunk,
+            "updates_per_train_step": c.updates_per_train_step,
+            "update_unroll": c.update_unroll,
+            **{f: c[f] for f in PRECISION_FIELDS},
+            "compile_s": compile_s, "compiled_concurrently": concurrent_compile,
+            "chunk_s": seconds, "env_steps_per_s": env_steps / seconds,
+            "updates_per_s": updates / seconds, "updates_per_s_per_seed": updates / seconds / seeds,
+            "peak_memory_bytes": peak_memory_bytes(), "finite": finite,
+            "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", required=True)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 4, 16, 64])
-    parser.add_argument("--envs", type=int, nargs="+", default=[1])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 16])
+    parser.add_argument("--envs", type=int, nargs="+", default=[16])
     parser.add_argument("--chunk", type=int, default=200)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--set", action="append", default=[])
+    parser.add_argument("--variant", action="append", default=[],
+                        help="NAME[:key=value,...] (repeatable; default: one variant 'base')")
+    parser.add_argument("--compile-threads", type=int, default=1)
     parser.add_argument("--out", default="throughput.json")
+    parser.add_argument("--append", action="store_true")
     args = parser.parse_args()
-    base, _, _ = cli.parse_args(["--config", args.config]
-                                + [f"--config.{item}" for item in args.set])
-    fixed_updates = any(item.startswith("updates_per_train_step=") for item in args.set)
+    variants = [parse_variant(v) for v in args.variant] or [("base", [])]
     device = jax.devices()[0].device_kind
-    print(f"device: {device}  config: {args.config}  matmul precision: "
-          f"{jax.config.jax_default_matmul_precision}", flush=True)
-    print(f"{'seeds':>5} {'envs':>5} {'upd/step':>8} {'compile s':>9} {'env steps/s':>12} "
-          f"{'updates/s':>10} {'upd/s/seed':>10} {'peak MiB':>9}", flush=True)
-    rows = []
-    for envs in args.envs:
-        for seeds in args.seeds:
-            c = base.copy_and_resolve_references()
-            if not fixed_updates:
-                c.updates_per_train_step = envs * c.env_steps_per_train_step
-            row = measure(c, seeds, envs, args.chunk, args.repeats)
-            rows.append(row)
-            mem = row["peak_memory_bytes"]
-            print(f"{seeds:5d} {envs:5d} {row['updates_per_train_step']:8d} "
-                  f"{row['compile_s']:9.1f} {row['env_steps_per_s']:12.0f} "
-                  f"{row['updates_per_s']:10.0f} {row['updates_per_s_per_seed']:10.0f} "
-                  f"{(mem or 0) / 2**20:9.0f}", flush=True)
+    print(f"device: {device}  config: {args.config}  XLA_FLAGS: {os.environ.get('XLA_FLAGS', '')}",
+          flush=True)
+    plan = [(name, args.set + extra, seeds, envs) for name, extra in variants
+            for envs in args.envs for seeds in args.seeds]
+    built = [build(args.config, overrides, seeds, envs) for _, overrides, seeds, envs in plan]
+    concurrent_compile = args.compile_threads > 1 and len(plan) > 1
+    with concurrent.futures.ThreadPoolExecutor(max(args.compile_threads, 1)) as pool:
+        futures = [pool.submit(compile_chunk, trainer, args.chunk) for _, trainer in built]
+        programs = [future.result() for future in futures]  # every compile done before timing
+        print(f"{'variant':>16} {'seeds':>5} {'envs':>5} {'upd/step':>8} {'compile s':>9} "
+              f"{'env steps/s':>12} {'updates/s':>10} {'upd/s/seed':>10} {'peak MiB':>9}",
+              flush=True)
+        rows = []
+        for (name, overrides, _, _), (c, trainer), (compiled, compile_s) in zip(plan, built,
+                                                                                 programs):
+            seconds, finite = time_chunks(trainer, compiled, args.repeats)
+            r = row(c, name, overrides, args.chunk, compile_s, seconds, finite,
+                    concurrent_compile)
+            rows.append(r)
+            print(f"{name:>16} {r['seeds']:5d} {r['envs_per_seed']:5d} "
+                  f"{r['updates_per_train_step']:8d} {compile_s:9.1f} "
+                  f"{r['env_steps_per_s']:12.0f} {r['updates_per_s']:10.0f} "
+                  f"{r['updates_per_s_per_seed']:10.0f} "
+                  f"{(r['peak_memory_bytes'] or 0) / 2**20:9.0f}{'' if finite else '  NON-FINITE'}",
+                  flush=True)
+    header = {"device": device, "jax": jax.__version__, "commit": commit(),
+              "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d"),
+              "config": args.config}
+    rows = [{**header, **r} for r in rows]
+    if args.append and os.path.exists(args.out):
+        with open(args.out) as f:
+            rows = json.load(f)["rows"] + rows
     with open(args.out, "w") as f:
-        json.dump({"device": device, "config": args.config, "rows": rows}, f, indent=1)
+        json.dump({"rows": rows}, f, indent=1)
 
 
 if __name__ == "__main__":

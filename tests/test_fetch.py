@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 
 import jax
 import jax.numpy as jnp
@@ -22,6 +23,10 @@ from envs.fetch import FetchEnv
 from envs.fetch.scripted import push_policy, reach_policy
 
 T = 50  # episode length: one rollout call is one full episode
+# Physics settings under test: the env defaults, or e.g. VDX_FETCH_SETTINGS=substeps=10,
+# solver_iterations=2 to measure a faster setting against the same tolerances (benchmarks/RESULTS.md).
+SETTINGS = {k: int(v) for k, v in (item.split("=") for item in
+                                   os.environ.get("VDX_FETCH_SETTINGS", "").split(",") if item)}
 B_PUSH = 100
 B_SMALL = 16
 
@@ -135,28 +140,28 @@ def resets():
     """resets(task) -> (env, RESET_N vmapped resets) (cached: one reset compilation per task)."""
     @functools.lru_cache(None)
     def get(task):
-        env = envs.make(f"Fetch{task}")
+        env = envs.make(f"Fetch{task}", **SETTINGS)
         return env, jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(1), RESET_N))
     return get
 
 
 @pytest.fixture(scope="module")
 def push():
-    env = envs.make("FetchPush")
+    env = envs.make("FetchPush", **SETTINGS)
     run = _make_rollout(env, lambda o, g: push_policy(o, g, xp=jnp), B_PUSH)
     return env, run
 
 
 @pytest.fixture(scope="module")
 def slide():
-    env = envs.make("FetchSlide")
+    env = envs.make("FetchSlide", **SETTINGS)
     run = _make_rollout(env, lambda o, g: jnp.zeros(o.shape[:-1] + (4,), jnp.float32), B_SMALL)
     return env, run
 
 
 @pytest.fixture(scope="module")
 def reach():
-    env = envs.make("FetchReach")
+    env = envs.make("FetchReach", **SETTINGS)
     run = _make_rollout(env, lambda o, g: reach_policy(o, g, xp=jnp), B_SMALL)
     return env, run
 

@@ -40,30 +40,34 @@ def describe(name: str) -> str:
     return name
 
 
+def _bf16_dot(a: jax.Array, b: jax.Array, dimension_numbers) -> jax.Array:
+    """dot_general of bfloat16 operands with float32 accumulation and output. XLA:CPU has no
+    such dot for batched (vmapped) operands, so there the bfloat16 values are multiplied as
+    float32: the same products (a product of two bfloat16 numbers is exact in float32)."""
+    if jax.default_backend() == "cpu":
+        return jax.lax.dot_general(a.astype(jnp.float32), b.astype(jnp.float32),
+                                   dimension_numbers, precision=jax.lax.Precision.HIGHEST)
+    return jax.lax.dot_general(a, b, dimension_numbers, preferred_element_type=jnp.float32)
+
+
 @jax.custom_vjp
 def _bf16_matmul(x: jax.Array, w: jax.Array) -> jax.Array:
     """x @ w over x's last axis with bfloat16 inputs and float32 accumulation / output."""
-    return jax.lax.dot_general(x.astype(jnp.bfloat16), w.astype(jnp.bfloat16),
-                               (((x.ndim - 1,), (0,)), ((), ())),
-                               preferred_element_type=jnp.float32)
+    return _bf16_matmul_fwd(x, w)[0]
 
 
 def _bf16_matmul_fwd(x, w):
     x16, w16 = x.astype(jnp.bfloat16), w.astype(jnp.bfloat16)
-    y = jax.lax.dot_general(x16, w16, (((x.ndim - 1,), (0,)), ((), ())),
-                            preferred_element_type=jnp.float32)
-    return y, (x16, w16)
+    return _bf16_dot(x16, w16, (((x.ndim - 1,), (0,)), ((), ()))), (x16, w16)
 
 
 def _bf16_matmul_bwd(residuals, g):
     x16, w16 = residuals
     g16 = g.astype(jnp.bfloat16)
     # dx = g @ w^T;  dw = sum over the batch axes of x^T g
-    dx = jax.lax.dot_general(g16, w16, (((g.ndim - 1,), (1,)), ((), ())),
-                             preferred_element_type=jnp.float32)
+    dx = _bf16_dot(g16, w16, (((g.ndim - 1,), (1,)), ((), ())))
     batch_axes = tuple(range(x16.ndim - 1))
-    dw = jax.lax.dot_general(x16, g16, ((batch_axes, batch_axes), ((), ())),
-                             preferred_element_type=jnp.float32)
+    dw = _bf16_dot(x16, g16, ((batch_axes, batch_axes), ((), ())))
     return dx, dw
 
 

@@ -183,13 +183,16 @@ class Trainer:
         def one_step(carry, _):
             env_state, buffer, key = carry
             key, action_key = jax.random.split(key)
-            action, extras = self._behaviour(state, env_state, action_key)
-            nxt = step(env_state, action)
+            with jax.named_scope("act"):
+                action, extras = self._behaviour(state, env_state, action_key)
+            with jax.named_scope("env_step"):
+                nxt = step(env_state, action)
             transition = Transition(obs=env_state.obs, desired_goal=env_state.desired_goal,
                                     action=action, reward=nxt.reward, terminated=nxt.terminated,
                                     next_obs=nxt.next_obs,
                                     next_achieved_goal=nxt.next_achieved_goal)
-            buffer = buffers.add(buffer, transition, nxt.done)
+            with jax.named_scope("buffer_add"):
+                buffer = buffers.add(buffer, transition, nxt.done)
             stats = (nxt.done, nxt.done * nxt.success, nxt.reward)
             if keep:
                 stats = (*stats, Rollout(transitions=transition, done=nxt.done, extras=extras))
@@ -212,11 +215,14 @@ class Trainer:
             spec = self.learner.samples[name]
             if spec.rollout:
                 return rollout
-            if spec.future:
-                return buffers.sample_future(buffer, key, spec.batch_size, gamma=spec.gamma,
-                                             max_offset=spec.max_offset,
-                                             offset_distribution=spec.offsets, window=spec.window)
-            return buffers.sample_transitions(buffer, key, spec.batch_size, window=spec.window)
+            with jax.named_scope(f"sample_{name}"):
+                if spec.future:
+                    return buffers.sample_future(buffer, key, spec.batch_size, gamma=spec.gamma,
+                                                 max_offset=spec.max_offset,
+                                                 offset_distribution=spec.offsets,
+                                                 window=spec.window)
+                return buffers.sample_transitions(buffer, key, spec.batch_size,
+                                                  window=spec.window)
         return draw
 
     def _update(self, state: TrainState, _, rollout: Rollout | None = None
@@ -253,9 +259,11 @@ class Trainer:
         state, rollout_metrics, rollout = self._rollout(state)
         before = state
         state, update_metrics = self._updates(state, rollout)
-        state = self._freeze_if_diverged(before, state, update_metrics)
+        with jax.named_scope("divergence_check"):
+            state = self._freeze_if_diverged(before, state, update_metrics)
         state = state.replace(iteration=state.iteration + 1)
-        action = self.act(state, state.env_state.obs, state.env_state.desired_goal)
+        with jax.named_scope("metrics"):
+            action = self.act(state, state.env_state.obs, state.env_state.desired_goal)
         metrics = {**rollout_metrics, **update_metrics,
                    "action_norm": jnp.mean(jnp.linalg.norm(action, axis=-1)),
                    "diverged": state.diverged.astype(jnp.float32)}

@@ -130,8 +130,11 @@ def init(ac: ActorCritic, key: jax.Array, state_size: int, action_size: int,
 
 def target_action(ac: ActorCritic, target_actor_params, next_state: jax.Array,
                   key: jax.Array) -> jax.Array:
-    """a' = clip(mu'(s') + clip(eps, -c, c), -1, 1), eps ~ N(0, target_noise^2)."""
+    """a' = clip(mu'(s') + clip(eps, -c, c), -1, 1), eps ~ N(0, target_noise^2) (no draw at
+    target_noise 0: the same a')."""
     action = ac.policy(target_actor_params, next_state)
+    if ac.target_noise == 0:
+        return jnp.clip(action, -1.0, 1.0)
     noise = jnp.clip(ac.target_noise * jax.random.normal(key, action.shape),
                      -ac.target_noise_clip, ac.target_noise_clip)
     return jnp.clip(action + noise, -1.0, 1.0)
@@ -159,7 +162,8 @@ def actor_loss(ac: ActorCritic, actor_params, critic_params, state: jax.Array) -
 
 
 def polyak(target, online, tau: float):
-    return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
+    with jax.named_scope("target_update"):
+        return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
 
 
 def update(ac: ActorCritic, params: ActorCriticState, state: jax.Array, action: jax.Array,
@@ -171,15 +175,17 @@ def update(ac: ActorCritic, params: ActorCriticState, state: jax.Array, action: 
     loss is taken on `actor_state` (default: `state`, the critic's)."""
     actor_state = state if actor_state is None else actor_state
     same_schedule = ac.policy_delay == ac.target_delay
-    critic, critic_opt, loss, q_mean = optim.gradient_step(
-        lambda c: critic_loss(ac, c, state, action, target), params.critic, params.critic_opt,
-        ac.critic_optimizer)
+    with jax.named_scope("critic_step"):
+        critic, critic_opt, loss, q_mean = optim.gradient_step(
+            lambda c: critic_loss(ac, c, state, action, target), params.critic,
+            params.critic_opt, ac.critic_optimizer)
     params = params.replace(critic=critic, critic_opt=critic_opt)
 
     def actor_step(p: ActorCriticState) -> tuple[ActorCriticState, jax.Array]:
-        actor, actor_opt, a_loss, _ = optim.gradient_step(
-            lambda a: (actor_loss(ac, a, p.critic, actor_state), None), p.actor, p.actor_opt,
-            ac.actor_optimizer)
+        with jax.named_scope("actor_step"):
+            actor, actor_opt, a_loss, _ = optim.gradient_step(
+                lambda a: (actor_loss(ac, a, p.critic, actor_state), None), p.actor, p.actor_opt,
+                ac.actor_optimizer)
         if same_schedule:  # (the target actor's step inside the actor's, as before the split)
             return p.replace(actor=actor, actor_opt=actor_opt,
                              target_actor=polyak(p.target_actor, actor, ac.tau)), a_loss
@@ -237,8 +243,9 @@ def learn(ac: ActorCritic, params: ActorCriticState, batch: Transition, goal: ja
     min_i Q'_i(s', a'), a' the smoothed target action; the actor conditioned on `actor_goal`
     (default `goal`; uvd's shuffled goals train only the critic, as in the authors' code)."""
     s, s2 = ac.state(batch.obs, goal), ac.state(batch.next_obs, goal)
-    bootstrap, next_action = bootstrap_value(ac, params, s2, batch.terminated, key)
-    target, metrics = target_fn(bootstrap, s2, next_action)
+    with jax.named_scope("td_target"):
+        bootstrap, next_action = bootstrap_value(ac, params, s2, batch.terminated, key)
+        target, metrics = target_fn(bootstrap, s2, next_action)
     actor_state = None if actor_goal is None else ac.state(batch.obs, actor_goal)
     params, ac_metrics = update(ac, params, s, batch.action, target, update_index,
                                 update_index >= actor_burnin, actor_state)

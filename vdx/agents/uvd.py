@@ -119,9 +119,10 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         target = density_target(sample.future.next_achieved_goal, now.obs)
         if u.spatial_smoothing:
             target = target + u.spatial_smoothing * jax.random.normal(noise_key, target.shape)
-        flow, flow_opt, nll, _ = optim.gradient_step(
-            lambda f: (flow_nll(f, target, context, sample.weight, c.flow_precision), None),
-            state.flow, state.flow_opt, flow_optimizer)
+        with jax.named_scope("flow_step"):
+            flow, flow_opt, nll, _ = optim.gradient_step(
+                lambda f: (flow_nll(f, target, context, sample.weight, c.flow_precision), None),
+                state.flow, state.flow_opt, flow_optimizer)
         refresh = (update_index + 1) % u.flow_target_period == 0
         target_flow = jax.tree.map(lambda new, old: jnp.where(refresh, new, old), flow,
                                    state.target_flow)
