@@ -95,6 +95,16 @@ def at_env_steps(curve: dict, n: int) -> dict | None:
     return rows[-1] if rows else None
 
 
+def steady_rate(curve: dict, warmup: int) -> float | None:
+    """Env steps / training wall-clock from the first evaluation at or past `warmup` env steps
+    (the uniformly random steps before the first update are cheap) to the last."""
+    rows = [r for r in curve["rows"] if r["env_steps"] >= warmup]
+    if len(rows) < 2 or rows[-1]["wall_s"] <= rows[0]["wall_s"]:
+        return None
+    return round((rows[-1]["env_steps"] - rows[0]["env_steps"])
+                 / (rows[-1]["wall_s"] - rows[0]["wall_s"]), 3)
+
+
 def ratio(a, b):
     return round(a / b, 3) if a and b else None
 
@@ -141,6 +151,9 @@ def main(argv=None) -> int:
     p.add_argument("--summary", default=None, help="summary JSON (default: --out with .json)")
     p.add_argument("--linear-wall", action="store_true",
                    help="linear wall-clock axis (default: symlog, the two speeds differ a lot)")
+    p.add_argument("--warmup", type=int, default=1000,
+                   help="env steps before the first update (both: 1000) for the steady-state "
+                        "ratio, which counts only evaluations from there on")
     args = p.parse_args(argv)
 
     sb3 = sb3_curve(args.sb3)
@@ -152,13 +165,17 @@ def main(argv=None) -> int:
     print(f"SB3: {sb3['env_steps']} env steps in {sb3['train_wall_s']:.1f} s of training = "
           f"{sb3['env_steps_per_s']:.1f} env steps/s (device {sb3['device']}); final success "
           f"{sb3['rows'][-1]['success']:.3f}")
+    sb3["steady_env_steps_per_s"] = steady_rate(sb3, args.warmup)
     summary = {"sb3": {k: v for k, v in sb3.items() if k != "rows"}, "vdx": []}
     for v in runs:
         common = min(v["env_steps"], sb3["env_steps"])
         a, b = at_env_steps(v, common), at_env_steps(sb3, common)
         per_seed = ratio(v["env_steps_per_s"], sb3["env_steps_per_s"])
+        v["steady_env_steps_per_s"] = steady_rate(v, args.warmup)
         entry = {k: val for k, val in v.items() if k != "rows"}
         entry.update({
+            "ratio_steady_env_steps_per_s": ratio(v["steady_env_steps_per_s"],
+                                                  sb3["steady_env_steps_per_s"]),
             "ratio_env_steps_per_s": per_seed,
             "ratio_env_steps_per_s_all_seeds": ratio(
                 v["env_steps_per_s"] and v["env_steps_per_s"] * v["seeds"],
@@ -180,6 +197,9 @@ def main(argv=None) -> int:
         print(f"  ratio vdx/SB3 env steps/s: {per_seed} per seed"
               + (f", {entry['ratio_env_steps_per_s_all_seeds']} over all {v['seeds']} seeds"
                  if v["seeds"] > 1 else "")
+              + f"; from {args.warmup} env steps on (after the random warm-up) "
+                f"{entry['ratio_steady_env_steps_per_s']} ({v['steady_env_steps_per_s']} vs "
+                f"{sb3['steady_env_steps_per_s']} env steps/s)"
               + f"; end to end {entry['ratio_end_to_end']}")
         if a and b:
             print(f"  at {common} env steps (last evaluations at or before): vdx success "
