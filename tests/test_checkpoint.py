@@ -59,8 +59,10 @@ def make_state(seed: int = 0, seeds: int = 2, rows: int = 16) -> State:
 
 
 def save(checkpointer, step, state, config=None, **kw):
+    """A save, waited for (its files are written when this returns)."""
     checkpointer.save(step, state, config=config or config_lib.base_config(),
                       wall_seconds=kw.get("wall", 1.5), metrics_lines=kw.get("lines", 3))
+    checkpointer.wait()
 
 
 def test_round_trip_is_exact(tmp_path):

@@ -42,6 +42,7 @@ TINY = textwrap.dedent("""
         c.eval_every = 25
         c.num_train_steps = 100
         c.eval_episodes = 4
+        c.checkpoint_minutes = 0.0  # a checkpoint at every evaluation: the tests use several
         return c
     """)
 STEPS = [0, 25, 50, 75, 100]

@@ -10,6 +10,21 @@ All orbax calls of vdx live in this module. Layout of `<workdir>/checkpoints/<st
     meta/     json: format, step, wall_seconds, metrics_lines (how many lines of metrics.jsonl
               belong to this checkpoint), the config (dict) and which leaves are PRNG keys
 
+Saves are asynchronous: `Checkpointer.save` blocks only while it copies the state to host memory
+(numpy arrays of its own: the runner donates the state to the next chunk as soon as save returns)
+and hands the files to a background thread, which writes them with orbax and then writes the
+checksums. One save is in flight at most: the next `save` waits for the previous one first, and
+so do `wait`, `close`, `steps` and the restores. A save that fails in the background (e.g. a full
+disk) is raised as `SaveFailed`, naming its step, at the next of these (or by `check`, which never
+waits); the checkpoints written before it are left as they were.
+
+How often the runner saves is the config's `checkpoint_every` (train steps; > 0 overrides) or
+`checkpoint_minutes` (wall clock; the default 10 minutes, so a long run does not write its replay
+buffer, gigabytes for 8 Fetch seeds, at every evaluation), and always at the last step; with both
+0 at every evaluation (vdx.loop.checkpoint_due). A resume restarts from the newest complete
+checkpoint and replays the train steps after it exactly; an interrupted run completes the save in
+flight before it exits.
+
 Writes are atomic: orbax writes a step into `<step>.orbax-checkpoint-tmp-*` and renames it when
 complete, so a kill during a save leaves a tmp directory that is never read. Once the step is
 complete, `<step>/checksums.json` (sha256 and size of every file of the step) is written next to
@@ -50,11 +65,12 @@ CHECKSUMS_FILE = "checksums.json"
 
 # Config fields that may differ between a checkpoint and the run that resumes it. The metric
 # stream of the steps both runs share is bit-identical when only num_train_steps,
-# checkpoint_every, keep_checkpoints, wandb, devices or name change; eval_every and
-# eval_episodes change what is measured (and where chunks end), never what is trained.
+# checkpoint_every, checkpoint_minutes, keep_checkpoints, wandb, devices or name change;
+# eval_every and eval_episodes change what is measured (and where chunks end), never what is
+# trained.
 RESUMABLE_FIELDS = ("num_train_steps", "eval_every", "eval_episodes", "checkpoint_every",
-                    "keep_checkpoints", "wandb", "wandb_project", "wandb_entity", "wandb_group",
-                    "wandb_tags", "devices", "name")
+                    "checkpoint_minutes", "keep_checkpoints", "wandb", "wandb_project",
+                    "wandb_entity", "wandb_group", "wandb_tags", "devices", "name")
 
 
 class CheckpointMismatch(ValueError):
@@ -63,6 +79,17 @@ class CheckpointMismatch(ValueError):
 
 class CheckpointDamaged(ValueError):
     """A checkpoint whose files differ from the checksums written with it (or lack them)."""
+
+
+class SaveFailed(Exception):
+    """A save that failed in the background: `step` is the step it was writing, `__cause__` the
+    error (its message is the cause's first line, so vdx.loop.io_error finds a full disk)."""
+
+    def __init__(self, step: int, error: BaseException):
+        why = str(error).splitlines()[0][:300] if str(error) else type(error).__name__
+        super().__init__(f"the checkpoint of step {step} could not be written ({why})")
+        self.step = step
+        self.__cause__ = error
 
 
 # ------------------------------------------------------------------------------ checksums
@@ -312,6 +339,46 @@ def _stderr_held():
             os.write(2, b"".join(chunks))
 
 
+class _Muted:
+    """Mutes orbax for a background save: absl's log records (orbax's worker threads log every
+    failed write with its traceback, also after the save itself has raised) and unraisable
+    exceptions ("Event loop is closed" of callbacks after a failure), passed on by `end(True)`,
+    dropped by `end(False)`. Process-wide, unlike `_quiet` it never touches the warnings filters
+    (not thread-safe) or file descriptor 2 (the console's warnings and progress bar go on); begun
+    and ended from any thread."""
+
+    def __init__(self):
+        import logging
+        self._logger = logging.getLogger("absl")
+        self._level = self._logger.level
+        self._logger.setLevel(logging.CRITICAL)
+        self._hook, self._held = sys.unraisablehook, []
+        sys.unraisablehook = self._held.append
+
+    def end(self, pass_on: bool) -> None:
+        self._logger.setLevel(self._level)
+        sys.unraisablehook = self._hook
+        for args in self._held if pass_on else ():
+            self._hook(args)
+
+
+def _to_host(tree):
+    """`tree` with every array copied into host memory of its own, so that no later computation
+    can change what is written: the runner donates the state to the next chunk as soon as `save`
+    returns. A CPU array's np.asarray is a view of its buffer (copied here); a GPU array's is a
+    new host buffer. The device-to-host copies of all leaves are started first, together."""
+    leaves = jax.tree.leaves(tree)
+    for x in leaves:
+        if isinstance(x, jax.Array):
+            x.copy_to_host_async()
+
+    def host(x):
+        a = np.asarray(x)
+        fresh = isinstance(x, jax.Array) and all(d.platform != "cpu" for d in x.devices())
+        return a if fresh else a.copy()
+    return jax.tree.map(host, tree)
+
+
 def _ocp():
     import orbax.checkpoint as ocp  # imported lazily: orbax is slow to import
     return ocp
@@ -333,11 +400,17 @@ class Checkpointer:
         with _quiet():
             self._manager = ocp.CheckpointManager(self.directory, options=options,
                                                   item_names=("learner", "replay", "meta"))
+        self.saved_step: int | None = None  # the newest step this Checkpointer wrote completely
+        self._thread: threading.Thread | None = None  # the save in flight
+        self._error: SaveFailed | None = None  # of the save in flight, raised by `wait`/`check`
+        self._muted: _Muted | None = None
+        self._failed = False  # a save of this Checkpointer failed (close quietly)
 
     # ------------------------------------------------------------------ queries
     def steps(self) -> list[int]:
         """Steps of the finished step directories (tmp directories of interrupted saves are
-        never listed)."""
+        never listed); waits for the save in flight first."""
+        self.wait()
         self._manager.reload()
         return sorted(self._manager.all_steps())
 
@@ -348,27 +421,60 @@ class Checkpointer:
     # ------------------------------------------------------------------ save
     def save(self, step: int, state, *, config, wall_seconds: float, metrics_lines: int,
              extra: dict | None = None) -> None:
-        """Saves `state` (seed-stacked TrainState) as step `step`; blocks until written, so the
-        caller may donate `state` afterwards."""
-        ocp = _ocp()
+        """Starts saving `state` (seed-stacked TrainState) as step `step`: waits for the save in
+        flight (SaveFailed if it failed), copies `state` to host memory and returns, so the caller
+        may donate `state` afterwards; a background thread writes the files and the checksums
+        (`wait` blocks until they are written)."""
+        self.wait()
         learner, replay, key_impls = _split(state)
+        learner, replay = _to_host(learner), _to_host(replay)
         meta = {"format": FORMAT, "step": int(step), "wall_seconds": float(wall_seconds),
                 "metrics_lines": int(metrics_lines), "config": config_to_dict(config),
                 "key_impls": key_impls, "saved_at": time.time(), **(extra or {})}
+        if self._muted is not None:  # left by a failed save (raised by `wait` above)
+            self._muted.end(pass_on=False)
+        self._muted = _Muted()
+        self._thread = threading.Thread(target=self._write, args=(int(step), learner, replay, meta),
+                                        name=f"vdx-checkpoint-{int(step)}")
+        self._thread.start()
+
+    def _write(self, step: int, learner: dict, replay: dict, meta: dict) -> None:
+        """The background part of `save`: the orbax write (a tmp directory renamed when complete)
+        and the checksums. A failure is kept for `wait` (orbax stays muted until `close`: its
+        threads go on logging the failure after the save has raised)."""
+        ocp = _ocp()
         args = ocp.args.Composite(learner=ocp.args.StandardSave(learner),
                                   replay=ocp.args.StandardSave(replay),
                                   meta=ocp.args.JsonSave(meta))
         try:
-            with _quiet(), _stderr_held():
-                self._manager.save(int(step), args=args, force=True)
-                self._manager.wait_until_finished()
-        except BaseException:
+            self._manager.save(step, args=args, force=True)
+            self._manager.wait_until_finished()
+            write_checksums(os.path.join(self.directory, str(step)))
+        except BaseException as e:  # noqa: BLE001 - raised in the caller's thread by `wait`
             self._failed = True
-            raise
-        write_checksums(os.path.join(self.directory, str(int(step))))
+            self._error = SaveFailed(step, e)
+            return
+        self.saved_step = step
+        self._muted.end(pass_on=True)
+        self._muted = None
+
+    def check(self) -> None:
+        """SaveFailed if the save in flight has failed; never waits."""
+        if self._thread is not None and not self._thread.is_alive():
+            self.wait()
+
+    def wait(self) -> None:
+        """Blocks until the save in flight is written; SaveFailed (once) if it failed."""
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        error, self._error = self._error, None
+        if error is not None:
+            raise error
 
     # ------------------------------------------------------------------ restore
     def restore_meta(self, step: int) -> dict:
+        self.wait()
         ocp = _ocp()
         with _quiet():
             return dict(self._manager.restore(
@@ -377,6 +483,7 @@ class Checkpointer:
     def restore(self, abstract_state, step: int, *, replay: bool = True):
         """(TrainState, meta) of `step`; `abstract_state` is `jax.eval_shape` of the seed-stacked
         init. With `replay=False` the buffer is not read and stays abstract."""
+        self.wait()
         ocp = _ocp()
         sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
         learner, replay_tree, _ = _split(abstract_state)
@@ -437,11 +544,18 @@ class Checkpointer:
         self._manager.reload()
 
     def close(self) -> None:
-        if getattr(self, "_failed", False):  # after a failed save: its threads' noise
-            with _quiet(), _stderr_held():
+        """Waits for the save in flight (SaveFailed if it failed), then closes the manager."""
+        try:
+            self.wait()
+        finally:
+            if self._failed:  # after a failed save: its threads' noise
+                with _quiet(), _stderr_held():
+                    self._manager.close()
+            else:
                 self._manager.close()
-            return
-        self._manager.close()
+            if self._muted is not None:
+                self._muted.end(pass_on=False)
+                self._muted = None
 
 
 def tree_equal(a, b) -> bool:

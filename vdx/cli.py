@@ -42,8 +42,9 @@ stderr naming the field (or file), its value and what is accepted; exit status 2
 Training runs in chunks of `eval_every` train steps (one compiled `trainer.sweep_chunk`), each
 followed by an evaluation of every seed (`jit(vmap(trainer.evaluate))`, E deterministic
 episodes, keys `split(fold_in(key(seed + 1_000_003), step), S)`, independent of training), one
-line in metrics.jsonl and, every `checkpoint_every` steps (0: every evaluation) and at the end, a
-checkpoint. A seed whose losses or parameters turn non-finite is frozen by the trainer; the
+line in metrics.jsonl and, every `checkpoint_every` steps (0: every `checkpoint_minutes` of wall
+clock, default 10; both 0: every evaluation) and at the end, a checkpoint (written in the
+background while training goes on; vdx/checkpoint.py). A seed whose losses or parameters turn non-finite is frozen by the trainer; the
 runner reports it once (seed, step, loss), leaves it out of the means and goes on with the
 others.
 

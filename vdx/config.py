@@ -171,7 +171,12 @@ def base_config() -> ml_collections.ConfigDict:
     # Evaluation and bookkeeping (the runner)
     c.eval_every = 10_000  # train steps between evaluations
     c.eval_episodes = 50
-    c.checkpoint_every = 0  # train steps between checkpoints; 0 = at every evaluation
+    # Checkpoints (the whole state with the replay buffer; written in the background) at the
+    # first evaluation after `checkpoint_every` train steps, or when that is 0 after
+    # `checkpoint_minutes` of wall clock, since the previous one; always at the last step; with
+    # both 0 at every evaluation. A resume replays the steps after the newest one exactly.
+    c.checkpoint_every = 0
+    c.checkpoint_minutes = 10.0
     c.keep_checkpoints = 3
     c.devices = "all"
     c.matmul_precision = "highest"  # JAX default matmul precision (TF32 hurts exp(log F))
@@ -212,6 +217,9 @@ RANGES = {
     "critic_lr": (lambda v: 0 < v < math.inf, "a finite positive number"),
     "uvd.flow_lr": (lambda v: 0 < v < math.inf, "a finite positive number"),
     "seed": (lambda v: isinstance(v, int) and 0 <= v < 2**30, "an integer in [0, 2**30)"),
+    "checkpoint_minutes": (lambda v: 0 <= v < math.inf,
+                           "a finite number >= 0 (minutes; 0 with checkpoint_every=0: at "
+                           "every evaluation)"),
 }
 
 

@@ -32,6 +32,20 @@ def eval_keys(config, step: int, num_seeds: int) -> jax.Array:
     return jax.random.split(jax.random.fold_in(base, step), num_seeds)
 
 
+def checkpoint_due(config, step: int, last_step: int, seconds_since: float) -> bool:
+    """Whether the evaluation of `step` is followed by a checkpoint: always at the last step;
+    else after `checkpoint_every` train steps (when > 0) or `checkpoint_minutes` of wall clock
+    since the previous save (`last_step`, -1 for none; `seconds_since` it began, or since this
+    session began training); at every evaluation when both are 0."""
+    if step >= config.num_train_steps:
+        return True
+    if config.checkpoint_every > 0:
+        return step - max(last_step, 0) >= config.checkpoint_every
+    if config.checkpoint_minutes > 0:
+        return seconds_since >= 60 * config.checkpoint_minutes
+    return True
+
+
 def per_seed(tree) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in tree.items()}
 
@@ -223,8 +237,14 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, hea
         return compiled["evaluate"](state, keys)
 
     total = config.num_train_steps
-    last_checkpoint = step if restored is not None else -1
+    last_checkpoint = step if restored is not None else -1  # the step of the last save begun
+    restored_step = last_checkpoint
     last_rec = None
+
+    def latest_complete() -> int:
+        """The step of the newest checkpoint written completely (-1: none)."""
+        saved = checkpointer.saved_step
+        return saved if saved is not None else restored_step
 
     def wall() -> float:
         return wall_before + (time.time() - t_session)
@@ -252,6 +272,7 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, hea
     out.start_bar(total, min(step, total))
     doing = "writing metrics.jsonl at step 0"
     t_loop = time.time()
+    t_checkpoint = t_loop  # when the last save began (checkpoint_minutes)
     try:
         if step == 0 and log.lines == 0:
             last_rec = evaluation({}, None)
@@ -265,6 +286,7 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, hea
                 compile_seconds[0] += time.time() - t0
             t0 = time.time()
             state, metrics = compiled[n](state)
+            checkpointer.check()  # a save that failed in the background stops the run here
             train_means = {k: np.asarray(v).mean(axis=1) for k, v in metrics.items()}
             step += n
             sps = n / max(time.time() - t0, 1e-9)
@@ -276,32 +298,42 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, hea
             doing = f"writing metrics.jsonl at step {step}"
             last_rec = evaluation(train_means, sps)
             out.advance(n, console_lib.headline(last_rec))
-            if (config.checkpoint_every == 0 or step >= total
-                    or step - max(last_checkpoint, 0) >= config.checkpoint_every):
+            if checkpoint_due(config, step, last_checkpoint, time.time() - t_checkpoint):
+                # blocks for the copy to host memory only; written in the background
                 doing = f"saving the checkpoint of step {step}"
+                t_checkpoint = time.time()
                 checkpointer.save(step, state, config=config, wall_seconds=wall(),
                                   metrics_lines=log.lines)
                 last_checkpoint = step
+        checkpointer.wait()  # the last save
     except KeyboardInterrupt:
         out.close_bar()
         log.close()
-        checkpointer.close()
-        where = (f"the latest checkpoint is step {last_checkpoint}" if last_checkpoint >= 0
+        failed = _finish_saves(checkpointer)  # the save in flight is completed, not abandoned
+        saved = latest_complete()
+        where = (f"the latest checkpoint is step {saved}" if saved >= 0
                  else "no checkpoint was written yet")
+        if failed is not None:
+            where = f"{failed}; {where}"
         print(f"vdx.run: interrupted at step {step}; {where}; re-run the same command with "
               f"{resume_hint(workdir)} to resume", file=sys.stderr, flush=True)
         return EXIT_INTERRUPTED
     except Exception as e:  # noqa: BLE001 - a full or unwritable disk mid-run: one line, exit 4
         problem = io_error(e)
         if problem is None:
+            _finish_saves(checkpointer)  # the workdir's lock is released after the save ends
             raise
         out.close_bar()
-        for close in (log.close, checkpointer.close):
-            try:
-                close()
-            except Exception:  # noqa: BLE001 - the disk is still full
-                pass
-        print(f"vdx.run: error: {disk_full_line(workdir, problem, doing, last_checkpoint, log)}",
+        try:
+            log.close()
+        except Exception:  # noqa: BLE001 - the disk is still full
+            pass
+        failed = _finish_saves(checkpointer)
+        failed = e if isinstance(e, ckpt_lib.SaveFailed) else failed
+        if failed is not None:  # a save that failed in the background, named by its step
+            doing = f"saving the checkpoint of step {failed.step}"
+            problem = io_error(failed) or problem
+        print(f"vdx.run: error: {disk_full_line(workdir, problem, doing, latest_complete(), log)}",
               file=sys.stderr, flush=True)
         return EXIT_IO
     finally:
@@ -356,6 +388,18 @@ def disk_full_line(workdir: str, problem: OSError, doing: str, last_checkpoint: 
         resume = "re-run the same command to start again"
     return (f"{io_problem(workdir, problem)} while {doing}; saved: {saved}; "
             f"{fix} and {resume} (--workdir {workdir})")
+
+
+def _finish_saves(checkpointer) -> ckpt_lib.SaveFailed | None:
+    """Waits for the save in flight and closes `checkpointer`; the SaveFailed of a save that
+    failed, None otherwise (also when closing fails, e.g. on a disk that is still full)."""
+    try:
+        checkpointer.close()
+    except ckpt_lib.SaveFailed as e:
+        return e
+    except Exception:  # noqa: BLE001 - the disk is still full
+        pass
+    return None
 
 
 def _in_main_thread() -> bool:
