@@ -280,3 +280,82 @@ def test_missing_checksums_fall_back_and_format_1_loads_unverified(tmp_path, mon
     restored, meta = c.restore_latest(jax.eval_shape(make_state), log=pytest.fail)
     assert meta["step"] == 3 and meta["format"] == 1
     assert ckpt_lib.tree_equal(restored, make_state(3))
+
+
+# ------------------------------------------------------------------------------ async saves
+def test_async_save_is_a_snapshot_of_a_donated_state(tmp_path, monkeypatch):
+    """`save` returns before anything is written (the write is held back here until the state
+    has been donated to, and overwritten by, a jitted step); what is restored is the state as it
+    was at `save`, bit for bit."""
+    import threading
+    gate = threading.Event()
+    original = ckpt_lib.Checkpointer._write
+
+    def held(self, *args):
+        assert gate.wait(timeout=60)
+        original(self, *args)
+    monkeypatch.setattr(ckpt_lib.Checkpointer, "_write", held)
+    c = ckpt_lib.Checkpointer(tmp_path / "ckpt")
+    state = make_state(3)
+    c.save(5, state, config=config_lib.base_config(), wall_seconds=2.0, metrics_lines=4)
+    assert c.saved_step is None and not os.path.exists(tmp_path / "ckpt" / "5")  # in flight
+    step = jax.jit(lambda t: jax.tree.map(lambda x: x * 0 + 7, t), donate_argnums=0)
+    arrays = (state.params["dense"], state.buffer.data)
+    overwritten = step(arrays)
+    assert arrays[1]["obs"].is_deleted()  # donated: the save kept no view of its buffer
+    assert float(overwritten[1]["obs"].min()) == 7.0
+    gate.set()
+    c.wait()
+    assert c.saved_step == 5
+    restored, meta = c.restore(jax.eval_shape(make_state), 5)
+    assert ckpt_lib.tree_equal(restored, make_state(3))
+    assert meta["step"] == 5 and meta["metrics_lines"] == 4
+    assert ckpt_lib.verify_checksums(str(tmp_path / "ckpt" / "5")) is True
+    c.close()
+
+
+def test_background_save_failure_surfaces_with_its_step(tmp_path, monkeypatch):
+    """A save that fails in the background (ENOSPC from orbax's write) is raised once, as
+    SaveFailed naming its step, at the next sync point; the checkpoint before it still restores,
+    and the logger muted for the background write is restored by close."""
+    import errno
+    import logging
+    c = ckpt_lib.Checkpointer(tmp_path / "ckpt", keep=3)
+    save(c, 1, make_state(1))
+    original = type(c._manager).save
+
+    def full_disk(manager, step, *a, **k):
+        if step == 2:
+            raise OSError(errno.ENOSPC, "No space left on device", "/ckpt/2/replay/d/x")
+        return original(manager, step, *a, **k)
+    monkeypatch.setattr(type(c._manager), "save", full_disk)
+    level = logging.getLogger("absl").level
+    c.save(2, make_state(2), config=config_lib.base_config(), wall_seconds=1.0, metrics_lines=3)
+    c._thread.join()
+    with pytest.raises(ckpt_lib.SaveFailed) as e:
+        c.check()  # never waits; raises once the write has failed
+    assert e.value.step == 2
+    assert str(e.value).startswith("the checkpoint of step 2 could not be written (")
+    assert isinstance(e.value.__cause__, OSError) and e.value.__cause__.errno == errno.ENOSPC
+    from vdx import loop
+    assert loop.io_error(e.value).errno == errno.ENOSPC
+    c.check()  # raised once
+    assert c.saved_step == 1 and c.steps() == [1]
+    restored, meta = c.restore_latest(jax.eval_shape(make_state), log=pytest.fail)
+    assert meta["step"] == 1 and ckpt_lib.tree_equal(restored, make_state(1))
+    c.close()
+    assert logging.getLogger("absl").level == level
+
+
+def test_close_completes_the_save_in_flight(tmp_path):
+    """close (as the runner does on an interrupt) waits for the save in flight: it is complete,
+    checksums included, when close returns."""
+    c = ckpt_lib.Checkpointer(tmp_path / "ckpt")
+    c.save(1, make_state(1, rows=200_000), config=config_lib.base_config(), wall_seconds=1.0,
+           metrics_lines=1)
+    c.close()
+    assert ckpt_lib.verify_checksums(str(tmp_path / "ckpt" / "1")) is True
+    reader = ckpt_lib.Checkpointer(tmp_path / "ckpt", read_only=True)
+    restored, _ = reader.restore_latest(jax.eval_shape(lambda: make_state(rows=200_000)),
+                                        log=pytest.fail)
+    assert ckpt_lib.tree_equal(restored, make_state(1, rows=200_000))

@@ -504,6 +504,12 @@ def test_full_disk_mid_run_says_what_was_saved(full_run, tiny, tmp_path, capsys,
     from vdx import train
     original = train.Trainer.sweep_chunk
     calls = {"n": 0}
+    savers = []
+    original_save = ckpt_lib.Checkpointer.save
+
+    def recorded_save(self, *a, **k):
+        savers.append(self)
+        return original_save(self, *a, **k)
 
     def filling(self, num_steps):
         fn = original(self, num_steps)
@@ -511,6 +517,7 @@ def test_full_disk_mid_run_says_what_was_saved(full_run, tiny, tmp_path, capsys,
         def chunk(state):
             calls["n"] += 1
             if calls["n"] == 3:  # leaves room for a metrics line, not for a checkpoint
+                savers[-1].wait()  # the save of step 50 (in the background) written first
                 st = os.statvfs(disk)
                 with open(disk / "filler", "wb") as f:
                     f.write(b"\0" * (st.f_bavail * st.f_frsize - 16 * 1024))
@@ -518,16 +525,26 @@ def test_full_disk_mid_run_says_what_was_saved(full_run, tiny, tmp_path, capsys,
         return chunk
 
     monkeypatch.setattr(train.Trainer, "sweep_chunk", filling)
+    monkeypatch.setattr(ckpt_lib.Checkpointer, "save", recorded_save)
     assert cli.main(argv, progress=False) == loop.EXIT_IO
     monkeypatch.undo()
     out, err = capsys.readouterr()
     lines = err.strip().splitlines()
     assert len(lines) == 1, err  # no orbax / tensorstore tracebacks
+    # the save of step 75 fails in the background: found after the next chunk (metrics up to 75)
+    # or at the save of step 100 (metrics up to 100), whichever comes first
+    logged = []
+    for line in open(os.path.join(workdir, "metrics.jsonl")):
+        try:
+            logged.append(json.loads(line)["step"])
+        except ValueError:
+            pass  # the line of step 100, torn by the full disk
+    assert logged[-1] in (75, 100), logged
     assert lines[0] == (
         f"vdx.run: error: the disk of workdir {workdir} is full (No space left on device) while "
         f"saving the checkpoint of step 75; saved: the latest complete checkpoint is step 50 "
-        f"(metrics.jsonl up to step 75); free some space and re-run the same command to resume "
-        f"from step 50 (--workdir {workdir})")
+        f"(metrics.jsonl up to step {logged[-1]}); free some space and re-run the same command "
+        f"to resume from step 50 (--workdir {workdir})")
     os.remove(disk / "filler")
     assert cli.main(argv, progress=False) == loop.EXIT_OK
     assert _strip_timing(log_lib.read_metrics(workdir)) == _strip_timing(

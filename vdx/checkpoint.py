@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import gc
 import hashlib
 import json
 import os
@@ -340,8 +341,8 @@ def _stderr_held():
 
 
 class _Muted:
-    """Mutes orbax for a background save: absl's log records (orbax's worker threads log every
-    failed write with its traceback, also after the save itself has raised) and unraisable
+    """Mutes orbax for a background save: absl's and asyncio's log records (orbax's worker threads
+    log every failed write with its traceback, also after the save itself has raised) and unraisable
     exceptions ("Event loop is closed" of callbacks after a failure), passed on by `end(True)`,
     dropped by `end(False)`. Process-wide, unlike `_quiet` it never touches the warnings filters
     (not thread-safe) or file descriptor 2 (the console's warnings and progress bar go on); begun
@@ -349,17 +350,35 @@ class _Muted:
 
     def __init__(self):
         import logging
-        self._logger = logging.getLogger("absl")
-        self._level = self._logger.level
-        self._logger.setLevel(logging.CRITICAL)
+        self._loggers = [logging.getLogger(name) for name in ("absl", "asyncio")]
+        self._levels = [logger.level for logger in self._loggers]
+        for logger in self._loggers:
+            logger.setLevel(logging.CRITICAL)
         self._hook, self._held = sys.unraisablehook, []
         sys.unraisablehook = self._held.append
 
     def end(self, pass_on: bool) -> None:
-        self._logger.setLevel(self._level)
+        for logger, level in zip(self._loggers, self._levels):
+            logger.setLevel(level)
         sys.unraisablehook = self._hook
         for args in self._held if pass_on else ():
             self._hook(args)
+
+
+def _settle_failure(error: BaseException) -> None:
+    """After a failed save, while orbax is muted: waits for orbax's threads (they log the failure
+    after the save has raised) and frees the failed save's asyncio tasks now (their frames are
+    held by the tracebacks of `error`'s chain, dropped here; freed later they would log "Task
+    exception was never retrieved" on stderr)."""
+    for thread in threading.enumerate():
+        if type(thread).__module__.startswith("orbax."):
+            thread.join(timeout=30)
+    seen, e = set(), error
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        e.__traceback__ = None
+        e = e.__cause__ or e.__context__
+    gc.collect()
 
 
 def _to_host(tree):
@@ -453,6 +472,7 @@ class Checkpointer:
         except BaseException as e:  # noqa: BLE001 - raised in the caller's thread by `wait`
             self._failed = True
             self._error = SaveFailed(step, e)
+            _settle_failure(e)
             return
         self.saved_step = step
         self._muted.end(pass_on=True)

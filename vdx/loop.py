@@ -150,14 +150,16 @@ def io_problem(workdir: str, error: OSError) -> str:
 
 def io_error(error: BaseException) -> OSError | None:
     """The OSError behind `error` (its cause chain; orbax / tensorstore wrap them), or one made
-    from an error message that names a full or read-only disk; None for other errors."""
-    seen, e = set(), error
+    from an error message of the chain that names a full or read-only disk; None for other
+    errors."""
+    seen, e, chain = set(), error, []
     while e is not None and id(e) not in seen:
         seen.add(id(e))
         if isinstance(e, OSError) and e.errno is not None:
             return e
+        chain.append(e)
         e = e.__cause__ or e.__context__
-    text = str(error)
+    text = " ".join(str(e) for e in chain)
     for code, phrase in ((errno.ENOSPC, "No space left on device"),
                          (errno.EDQUOT, "Disk quota exceeded"),
                          (errno.EROFS, "Read-only file system"),
