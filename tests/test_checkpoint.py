@@ -194,6 +194,7 @@ def test_config_mismatch_is_refused(tmp_path):
     resumable.eval_every = 7
     resumable.eval_episodes = 3
     resumable.checkpoint_every = 100
+    resumable.checkpoint_minutes = 0.0
     resumable.keep_checkpoints = 9
     resumable.name = "renamed"
     assert c.restore_latest(jax.eval_shape(make_state), resumable)[1]["step"] == 1

@@ -113,10 +113,13 @@ def test_tensorboard_events_parse(full_run):
     assert "train/critic_loss" in scalars
 
 
-def test_resume_matches_uninterrupted(full_run, tiny, tmp_path, monkeypatch):
+def test_resume_matches_uninterrupted(full_run, tiny, tmp_path, monkeypatch, capsys):
     """Interrupted after the 3rd evaluation (its checkpoint not yet written), a kill during a
     later save simulated, then resumed by the same command: metrics equal the uninterrupted
-    run's, line for line."""
+    run's, line for line. The background write of step 50's checkpoint is held back until the
+    state has been donated to the next chunk and the interrupt has come: the interrupt completes
+    it, and it holds the state of step 50 exactly."""
+    import threading
     _, full_dir = full_run
     workdir = str(tmp_path / "resumed")
     argv = ["--config", tiny, "--workdir", workdir]
@@ -124,6 +127,7 @@ def test_resume_matches_uninterrupted(full_run, tiny, tmp_path, monkeypatch):
     from vdx import train
     original = train.Trainer.sweep_chunk
     calls = {"n": 0}
+    interrupted = threading.Event()
 
     def interrupting(self, num_steps):
         fn = original(self, num_steps)
@@ -131,14 +135,27 @@ def test_resume_matches_uninterrupted(full_run, tiny, tmp_path, monkeypatch):
         def chunk(state):
             calls["n"] += 1
             if calls["n"] == 4:
+                interrupted.set()
                 raise KeyboardInterrupt
             return fn(state)
         return chunk
 
+    original_write = ckpt_lib.Checkpointer._write
+    held = []
+
+    def held_write(self, step, *args):
+        if step == 50:
+            held.append(interrupted.wait(timeout=120))  # chunk 3 ran on the donated state
+        original_write(self, step, *args)
+
     monkeypatch.setattr(train.Trainer, "sweep_chunk", interrupting)
+    monkeypatch.setattr(ckpt_lib.Checkpointer, "_write", held_write)
     # checkpoint_every may change on resume; 50 leaves step 75's line without a checkpoint
     assert cli.main(argv + ["--config.checkpoint_every=50"], progress=False) == loop.EXIT_INTERRUPTED
     monkeypatch.undo()
+    assert held == [True]
+    err = capsys.readouterr().err
+    assert "vdx.run: interrupted at step 75; the latest checkpoint is step 50; " in err, err
     assert [r["step"] for r in log_lib.read_metrics(workdir)] == [0, 25, 50, 75]
     ckpt_dir = os.path.join(workdir, "checkpoints")
     assert sorted(os.listdir(ckpt_dir)) == ["50"]
@@ -156,6 +173,45 @@ def test_resume_matches_uninterrupted(full_run, tiny, tmp_path, monkeypatch):
     assert _strip_timing(resumed) == _strip_timing(full)
     assert os.listdir(os.path.join(workdir, "checkpoints.incomplete"))  # the partial step 75
     assert resumed[-1]["wall_seconds"] >= resumed[2]["wall_seconds"]
+
+
+def test_checkpoint_cadence():
+    """checkpoint_every (train steps) overrides checkpoint_minutes (wall clock since the last
+    save); the last step always saves; both 0: every evaluation."""
+    from ml_collections import ConfigDict
+    due = lambda every, minutes, step, last, seconds: loop.checkpoint_due(  # noqa: E731
+        ConfigDict({"num_train_steps": 100, "checkpoint_every": every,
+                    "checkpoint_minutes": minutes}), step, last, seconds)
+    assert due(0, 0.0, 25, 0, 0.0)  # both 0: at every evaluation
+    assert not due(0, 10.0, 25, -1, 599.0) and due(0, 10.0, 25, -1, 600.0)
+    assert due(0, 10.0, 100, 75, 0.0)  # the last step
+    assert not due(50, 10.0, 25, -1, 1e6) and due(50, 10.0, 50, -1, 0.0)  # steps win
+    assert not due(50, 0.0, 75, 50, 0.0) and due(50, 0.0, 100, 50, 0.0)
+
+
+def test_default_cadence_writes_the_buffer_less_often(tiny, tmp_path, monkeypatch):
+    """With the default checkpoint_minutes (10) a run shorter than that saves once, at its last
+    step, instead of at each of its 4 evaluations (the TINY config of these tests saves at every
+    evaluation); checkpoint_every=50 saves at 50 and 100."""
+    saved = []
+    original = ckpt_lib.Checkpointer.save
+
+    def counting(self, step, *a, **k):
+        saved.append(step)
+        return original(self, step, *a, **k)
+    monkeypatch.setattr(ckpt_lib.Checkpointer, "save", counting)
+    for extra, expected in ((["--config.checkpoint_minutes=10"], [100]),
+                            (["--config.checkpoint_every=50"], [50, 100]),
+                            ([], [25, 50, 75, 100])):
+        saved.clear()
+        workdir = str(tmp_path / f"cadence{len(expected)}")
+        assert cli.main(["--config", tiny, "--workdir", workdir, "--config.keep_checkpoints=9"]
+                        + extra, progress=False) == loop.EXIT_OK
+        assert saved == expected, extra
+        assert ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints")).steps() == expected
+    from vdx import config as config_lib
+    default = config_lib.base_config()
+    assert default.checkpoint_minutes == 10.0 and default.checkpoint_every == 0
 
 
 def test_diverging_seed_is_frozen_other_finishes(full_run, tiny, tmp_path, capsys):
@@ -276,6 +332,11 @@ def _error(argv, capsys) -> str:
     ("--workdr=x", "Unknown command line flag 'workdr'. did you mean: workdir"),
     ("--config.uvd.reward_factor=-1", "config.uvd.reward_factor=-1.0 is invalid: accepted: a "
                                       "finite number >= 0"),
+    ("--config.checkpoint_minutes=-1", "config.checkpoint_minutes=-1.0 is invalid: accepted: "
+                                       "a finite number >= 0 (minutes; 0 with checkpoint_every=0: "
+                                       "at every evaluation)"),
+    ("--config.checkpoint_minutes=inf", "config.checkpoint_minutes=inf is invalid: accepted: a "
+                                        "finite number >= 0"),
     ("--config.exploration_noise=nan", "config.exploration_noise=nan is invalid: accepted: a "
                                        "number (nan is never a valid setting)"),
     ("--config.exploration_noise=inf", "config.exploration_noise=inf is invalid: accepted: a "
