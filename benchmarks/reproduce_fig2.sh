@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Figure 2: TD3, TD3+HER and TD3+UVD on FetchPush, FetchSlide, FetchSlide+noise and small-goal
 # FetchPush, SEEDS vmapped seeds each, in runner invocations of at most 10 minutes that resume from
-# their checkpoints, then the learning curves (success at any step and at the final step).
+# their checkpoints (one at every evaluation, checkpoint_minutes=0: the default of one every 10
+# minutes would never save within a 10-minute invocation), then the learning curves (success at
+# any step and at the final step).
 #
 #   bash benchmarks/reproduce_fig2.sh   # env: SEEDS, ENVS, STEPS, OUT, TASKS, LEARNERS, EXTRA, TAG
 #
@@ -36,7 +38,7 @@ for task in $TASKS; do
       timeout 600 python -m vdx.run --config "experiments/fetch_${task}_${learner}.py" \
         --workdir "$workdir" --config.num_seeds="$SEEDS" --config.num_envs="$ENVS" \
         --config.updates_per_train_step="$ENVS" --config.num_train_steps="$STEPS" \
-        --config.eval_every=$((10000 / ENVS)) $EXTRA || status=$?
+        --config.eval_every=$((10000 / ENVS)) --config.checkpoint_minutes=0 $EXTRA || status=$?
       [ "$status" -eq 124 ] || break   # 124: the 10-minute limit; resume from the checkpoint
     done
   done

@@ -11,7 +11,8 @@
 # Resumable and bounded: one invocation trains for at most BUDGET seconds in all (default 540,
 # so one call fits a 10-minute device command), run after run in the order below; a run cut
 # off by the budget is interrupted (SIGINT: it keeps its latest checkpoint, written at every
-# evaluation) and resumed by the next invocation; finished runs are skipped. Call it again until
+# evaluation: checkpoint_minutes=0, as the default of 10 minutes exceeds the budget) and resumed
+# by the next invocation; finished runs are skipped. Call it again until
 # it prints "fig3: all N runs finished"; every call ends with the plot of what exists
 # ($OUT/fig3.png, $OUT/fig3.md). Checkpoints are written at evaluations only: keep eval_every
 # short enough (in wall-clock) that one evaluation interval fits in BUDGET minus the compile.
@@ -57,7 +58,8 @@ for task in $TASKS; do
       status=0
       # shellcheck disable=SC2046,SC2086
       timeout -s INT -k 30 "$left" python -m vdx.run --config "experiments/${task}_${learner}.py$VARIANT" \
-        --workdir "$workdir" --config.num_seeds="$SEEDS" $(selection "$size") $extra || status=$?
+        --workdir "$workdir" --config.num_seeds="$SEEDS" --config.checkpoint_minutes=0 \
+        $(selection "$size") $extra || status=$?
       case $status in
         0|3) done_runs=$((done_runs + 1)) ;;  # 3: finished with a diverged seed (left out)
         124|130|137) echo "fig3: $workdir interrupted by the budget; call again to resume" ;;
