@@ -372,7 +372,10 @@ def _settle_failure(error: BaseException) -> None:
     exception was never retrieved" on stderr)."""
     for thread in threading.enumerate():
         if type(thread).__module__.startswith("orbax."):
-            thread.join(timeout=30)
+            try:
+                thread.join(timeout=30)
+            except BaseException:  # noqa: BLE001 - orbax's join re-raises the thread's error
+                pass
     seen, e = set(), error
     while e is not None and id(e) not in seen:
         seen.add(id(e))
