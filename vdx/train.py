@@ -282,10 +282,13 @@ class Trainer:
         """`num_steps` train_steps as one lax.scan; metrics stacked along the first axis."""
         return jax.lax.scan(lambda s, _: self.train_step(s), state, None, length=num_steps)
 
-    def sweep_chunk(self, num_steps: int):
-        """jit(vmap(train_chunk)) over a leading seed axis, the state donated."""
+    def sweep_chunk(self, num_steps: int, sharding: jax.sharding.Sharding | None = None):
+        """jit(vmap(train_chunk)) over a leading seed axis, the state donated. With `sharding`
+        (`vdx.sharding.Layout.sharding`), the state and the metrics stay sharded along the seed
+        axis (no collectives: seeds never interact)."""
+        placed = {} if sharding is None else {"in_shardings": sharding, "out_shardings": sharding}
         return jax.jit(jax.vmap(functools.partial(self.train_chunk, num_steps=num_steps)),
-                       donate_argnums=0)
+                       donate_argnums=0, **placed)
 
     # ---------------------------------------------------------------- evaluation
     def evaluate(self, state: TrainState, key: jax.Array) -> dict:
