@@ -124,8 +124,8 @@ def test_resume_matches_uninterrupted(full_run, tiny, tmp_path, monkeypatch):
     original = train.Trainer.sweep_chunk
     calls = {"n": 0}
 
-    def interrupting(self, num_steps):
-        fn = original(self, num_steps)
+    def interrupting(self, num_steps, **kwargs):
+        fn = original(self, num_steps, **kwargs)
 
         def chunk(state):
             calls["n"] += 1
@@ -284,8 +284,14 @@ def _error(argv, capsys) -> str:
     ("--config.activation=relu7", "config.activation='relu7' is invalid: accepted: leaky_relu, "),
     ("--config.min_replay_size=5000", "config.min_replay_size=5000 is invalid: accepted: at most "
                                       "replay_size=2000"),
-    ("--config.devices=0,1", "config.devices='0,1' is invalid: accepted: 'all' (multi-device "
-                             "sharding is not implemented yet"),
+    # devices: the local devices of this process (1 CPU device in the suite; vdx/sharding.py)
+    ("--config.devices=0,1", "config.devices='0,1' is invalid: this process has device ids "
+                             "0..0; accepted: \"all\" (every local device), a count 1..N"),
+    ("--config.devices=7", "config.devices='7' is invalid: this process has 1 device(s); "
+                           "accepted: \"all\""),
+    ("--config.devices=two", "config.devices='two' is invalid: accepted: \"all\" (every local "
+                             "device), a count 1..N of local devices, or a list of local "
+                             "device ids"),
     # sweep values are range-checked like the field they sweep
     ("--config.sweep.critic_lr=[8e-4,-1e-3]", "config.sweep.critic_lr[1]=-0.001 is invalid: "
                                               "accepted: a positive number (as "
@@ -504,8 +510,8 @@ def test_full_disk_mid_run_says_what_was_saved(full_run, tiny, tmp_path, capsys,
     original = train.Trainer.sweep_chunk
     calls = {"n": 0}
 
-    def filling(self, num_steps):
-        fn = original(self, num_steps)
+    def filling(self, num_steps, **kwargs):
+        fn = original(self, num_steps, **kwargs)
 
         def chunk(state):
             calls["n"] += 1

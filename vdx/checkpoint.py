@@ -223,7 +223,7 @@ def _abstract(tree, sharding) -> Any:
     return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), tree)
 
 
-def _join(abstract_state, learner: dict, replay: dict | None, key_impls: dict):
+def _join(abstract_state, learner: dict, replay: dict | None, key_impls: dict, sharding):
     """The TrainState (structure of `abstract_state`) from restored nested dicts; leaves of a
     missing `replay` stay as their ShapeDtypeStruct."""
     leaves = []
@@ -237,7 +237,7 @@ def _join(abstract_state, learner: dict, replay: dict | None, key_impls: dict):
         if _size(leaf) == 0:
             value = jnp.zeros(jax.eval_shape(jax.random.key_data, leaf).shape, jnp.uint32) \
                 if _is_key(leaf) else jnp.zeros(leaf.shape, leaf.dtype)
-            value = jax.device_put(value, jax.devices()[0])
+            value = jax.device_put(value, sharding)
         else:
             value = _get(source, parts)
         if _is_key(leaf):
@@ -365,7 +365,8 @@ class Checkpointer:
         except BaseException:
             self._failed = True
             raise
-        write_checksums(os.path.join(self.directory, str(int(step))))
+        if jax.process_index() == 0:  # multi-process: the step is complete once process 0 has it
+            write_checksums(os.path.join(self.directory, str(int(step))))
 
     # ------------------------------------------------------------------ restore
     def restore_meta(self, step: int) -> dict:
@@ -374,32 +375,36 @@ class Checkpointer:
             return dict(self._manager.restore(
                 step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta)
 
-    def restore(self, abstract_state, step: int, *, replay: bool = True):
+    def restore(self, abstract_state, step: int, *, replay: bool = True, sharding=None):
         """(TrainState, meta) of `step`; `abstract_state` is `jax.eval_shape` of the seed-stacked
-        init. With `replay=False` the buffer is not read and stays abstract."""
+        init. With `replay=False` the buffer is not read and stays abstract. `sharding`: where
+        the leaves go (default: the first device; a run's `vdx.sharding.Layout.sharding`: each
+        process reads only its own shards). The leading seed axis may be longer or shorter than
+        the checkpoint's (a sweep padded for another device count, vdx/sharding.py): orbax
+        truncates its dummy rows or pads zeros (the config check guarantees the other axes)."""
         ocp = _ocp()
-        sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+        sharding = sharding or jax.sharding.SingleDeviceSharding(jax.devices()[0])
         learner, replay_tree, _ = _split(abstract_state)
-        items = {"learner": ocp.args.StandardRestore(_abstract(learner, sharding)),
-                 "meta": ocp.args.JsonRestore()}
+        restore = lambda tree: ocp.args.StandardRestore(_abstract(tree, sharding), strict=False)
+        items = {"learner": restore(learner), "meta": ocp.args.JsonRestore()}
         if replay:
-            items["replay"] = ocp.args.StandardRestore(_abstract(replay_tree, sharding))
+            items["replay"] = restore(replay_tree)
         with _quiet():
             out = self._manager.restore(step, args=ocp.args.Composite(**items))
         meta = dict(out.meta)
         if meta.get("step") != step:
             raise ValueError(f"checkpoint {step} holds meta of step {meta.get('step')}")
         state = _join(abstract_state, out.learner, out.replay if replay else None,
-                      meta.get("key_impls", {}))
+                      meta.get("key_impls", {}), sharding)
         return state, meta
 
     def restore_latest(self, abstract_state, config=None, *, replay: bool = True,
-                       log=print):
+                       log=print, sharding=None):
         """(TrainState, meta) of the newest readable checkpoint, or None if there is none.
 
         With `config`, the checkpoint's config must match (CheckpointMismatch otherwise).
         Unreadable step directories are moved to `<directory>.incomplete/` with a warning
-        (skipped, not moved, when read-only)."""
+        (skipped, not moved, when read-only or not process 0). `sharding`: as in `restore`."""
         for step in reversed(self.steps()):
             try:
                 step_dir = os.path.join(self.directory, str(step))
@@ -415,7 +420,7 @@ class Checkpointer:
                 check_compatible(meta.get("config", {}), config,
                                  where=f"checkpoint {os.path.join(self.directory, str(step))}")
             try:
-                return self.restore(abstract_state, step, replay=replay)
+                return self.restore(abstract_state, step, replay=replay, sharding=sharding)
             except Exception as e:  # noqa: BLE001
                 self._quarantine(step, e, log)
         return None
@@ -425,7 +430,7 @@ class Checkpointer:
         what = "is damaged" if isinstance(error, CheckpointDamaged) else "is unreadable"
         why = str(error).splitlines()[0][:200] if str(error) else ""
         why = why if isinstance(error, CheckpointDamaged) else f"{type(error).__name__}: {why}"
-        if self.read_only:
+        if self.read_only or jax.process_index() != 0:  # process 0 moves it (multi-process)
             log(f"warning: checkpoint step {step} {what} ({why}); trying the previous one")
             return
         target_dir = self.directory.rstrip("/") + ".incomplete"

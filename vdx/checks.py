@@ -126,20 +126,33 @@ def fmt_bytes(n: float) -> str:
     return f"{n:.1f} TiB"
 
 
-def check_memory(abstract_state, config, device=None) -> str:
-    """Raises RunError when the seed-stacked TrainState cannot fit; returns a summary line."""
+def check_memory(abstract_state, config, device=None, layout=None) -> str:
+    """Raises RunError when the seed-stacked TrainState cannot fit; returns a summary line.
+    With `layout` (`vdx.sharding.Layout`; `abstract_state` then has its padded seed axis), the
+    estimate is per device: the state's bytes / the mesh's devices, checked against each device
+    (on a CPU, whose devices share the RAM, this process's devices together)."""
     device = device or jax.devices()[0]
     total = nbytes(abstract_state)
     replay = nbytes(abstract_state.buffer)
-    need = int(total * MEMORY_HEADROOM) + (64 << 20)
+    devices = layout.num_devices if layout is not None else 1
+    per_device = total // devices
+    local = sum(d.process_index == jax.process_index() for d in layout.mesh.devices.flat) \
+        if layout is not None else 1
+    need = int(per_device * (local if device.platform == "cpu" else 1) * MEMORY_HEADROOM) \
+        + (64 << 20)
     free, where = available_memory(device)
     summary = (f"train state {fmt_bytes(total)} for {config.num_seeds} seed(s), of which replay "
                f"buffers {fmt_bytes(replay)} ({config.replay_size} transitions per seed)")
+    if layout is not None:
+        dummies = layout.padded - layout.num_seeds
+        summary += (f"; {fmt_bytes(per_device)} per device ({layout.seeds_per_device} seed(s) "
+                    f"on each of {devices} device(s)"
+                    + (f", {dummies} of them frozen padding)" if dummies else ")"))
     if need > free:
         raise RunError(
             f"config.replay_size={config.replay_size} x config.num_seeds={config.num_seeds} needs "
             f"about {fmt_bytes(need)} of device memory ({summary}), but {where}; accepted: a "
-            f"smaller replay_size or num_seeds")
+            f"smaller replay_size or num_seeds, or more devices (config.devices)")
     return f"memory: {summary}; {where}"
 
 

@@ -2,6 +2,7 @@
 
     python -m vdx.run --config experiments/fetch_push_uvd.py:smoke \\
         [--config.<field>=<value> ...] [--workdir DIR | --workdir latest | --resume] [--dry-run]
+        [--distributed]
     python -m vdx.run --list
 
 * `--list` the experiment configs (names for --config) and the env names (config.env_name).
@@ -21,6 +22,14 @@
   settings) accept new keys.
 * `--config.num_seeds=S` trains S seeds side by side (vmap) in one process; the seed axis is the
   leading axis of the TrainState, seed i's key is `split(key(config.seed), S)[i]`.
+* `--config.devices=all|N|i,j,...` the devices the seed axis is sharded over (vdx/sharding.py):
+  every local device (default), the first N, or those local ids; seeds the devices do not
+  divide are padded with frozen dummy seeds that are never reported. A resume may change it.
+* `--distributed` one process of a multi-process run (`jax.distributed.initialize`: under
+  SLURM `srun` everything is detected; elsewhere set JAX_COORDINATOR_ADDRESS=host:port of
+  process 0, JAX_NUM_PROCESSES and JAX_PROCESS_ID). Every process runs the same command with the
+  same --workdir (a shared disk) and trains its slice of the seeds; process 0 prints and writes
+  the logs, every process writes its shards of the checkpoints.
 * `--workdir DIR` (default `runs/<config.name>/<UTC timestamp>`). Re-running the same command
   on the same workdir resumes from its latest checkpoint; `--workdir DIR` alone (no --config)
   resumes with the config stored in DIR/config.json plus the overrides of its latest resume
@@ -33,9 +42,9 @@
 
 Before anything compiles, the config is validated (`vdx.config.validate`: every range,
 including each `sweep` value against the field it sweeps, no nan; the env name and settings,
-the matmul precision; `devices` must be "all": multi-device sharding is not implemented yet)
-and the device memory of the seed-stacked TrainState (replay buffers x seeds) is computed
-exactly with `jax.eval_shape` and compared with what the device has; the workdir must be
+the matmul precision, the devices) and the device memory of the seed-stacked TrainState (replay
+buffers x seeds, per device of the sweep) is computed exactly with `jax.eval_shape` and compared
+with what each device has; the workdir must be
 writable, free and on a disk with room for a checkpoint. Every such error is one line on
 stderr naming the field (or file), its value and what is accepted; exit status 2.
 
@@ -440,7 +449,10 @@ def main(argv: list[str] | None = None, *, progress: bool | None = None) -> int:
     if "--list" in argv:
         return list_configs()
     dry_run = "--dry-run" in argv
-    argv = [a for a in argv if a != "--dry-run"]
+    if "--distributed" in argv:  # before anything starts JAX's backend
+        from vdx import sharding
+        sharding.initialize_distributed()
+    argv = [a for a in argv if a not in ("--dry-run", "--distributed")]
     try:
         config, workdir, _, changed = parse(argv)
         return loop.run(config, workdir,

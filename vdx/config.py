@@ -173,7 +173,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.eval_episodes = 50
     c.checkpoint_every = 0  # train steps between checkpoints; 0 = at every evaluation
     c.keep_checkpoints = 3
-    c.devices = "all"
+    c.devices = "all"  # the seed axis sharded over: "all" local devices, a count "2" or ids "0,2"
     c.matmul_precision = "highest"  # JAX default matmul precision (TF32 hurts exp(log F))
     c.wandb = False  # also log to Weights & Biases (needs wandb installed)
     c.wandb_project = "vdx"
@@ -254,9 +254,11 @@ def _validate_runner(c: ml_collections.ConfigDict) -> None:
         _fail("min_replay_size", c.min_replay_size,
               f"accepted: at most replay_size={c.replay_size} (training starts once the buffer "
               f"holds this many transitions)")
-    if c.devices != "all":
-        _fail("devices", c.devices, "accepted: 'all' (multi-device sharding is not implemented "
-                                    "yet: a run uses one device)")
+    from vdx import sharding  # the one parser of `devices` (which devices exist: sharding.select)
+    try:
+        sharding.parse_devices(c.devices)
+    except ValueError:
+        _fail("devices", c.devices, f"accepted: {sharding.DEVICES_ACCEPTED}")
     if not c.sweep:
         return
     from vdx.train import hyperparameter_fields

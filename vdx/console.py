@@ -9,15 +9,19 @@ import sys
 class Console:
     """Info lines (stdout) and warnings (stderr) that do not break the progress bar."""
 
-    def __init__(self, progress: bool = True):
-        self.progress = progress
+    def __init__(self, progress: bool = True, quiet: bool = False):
+        """`quiet`: prints nothing (the processes other than 0 of a multi-process run)."""
+        self.progress = progress and not quiet
+        self.quiet = quiet
         self.bar = None
 
     def info(self, message: str) -> None:
-        self._write(message, sys.stdout)
+        if not self.quiet:
+            self._write(message, sys.stdout)
 
     def warn(self, message: str) -> None:
-        self._write(message, sys.stderr)
+        if not self.quiet:
+            self._write(message, sys.stderr)
 
     def _write(self, message, file):
         if self.bar is not None:

@@ -19,6 +19,7 @@ from vdx import checks
 from vdx import config as config_lib
 from vdx import console as console_lib
 from vdx import logging as log_lib
+from vdx import sharding
 from vdx import train
 
 EXIT_OK, EXIT_USAGE, EXIT_DIVERGED, EXIT_IO, EXIT_INTERRUPTED = 0, 2, 3, 4, 130
@@ -36,10 +37,17 @@ def per_seed(tree) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in tree.items()}
 
 
-def divergence(state, loss_names: tuple[str, ...]) -> list[tuple[int, int, str]]:
-    """(seed, iteration, loss name) of every diverged seed of a seed-stacked state."""
-    flags_, its, codes = (np.asarray(x) for x in (state.diverged, state.diverged_iteration,
-                                                  state.diverged_loss))
+def seed_status(state, layout: sharding.Layout) -> dict[str, np.ndarray]:
+    """The real seeds' divergence fields and update counts (numpy, gathered to every process)."""
+    return sharding.gather({"diverged": state.diverged,
+                            "diverged_iteration": state.diverged_iteration,
+                            "diverged_loss": state.diverged_loss, "updates": state.updates},
+                           layout)
+
+
+def divergence(status: dict, loss_names: tuple[str, ...]) -> list[tuple[int, int, str]]:
+    """(seed, iteration, loss name) of every diverged seed of a `seed_status`."""
+    flags_, its, codes = (status[k] for k in ("diverged", "diverged_iteration", "diverged_loss"))
     name = lambda code: loss_names[code] if 0 <= code < len(loss_names) else str(code)
     return [(int(i), int(its[i]), name(int(codes[i]))) for i in np.nonzero(flags_)[0]]
 
@@ -58,6 +66,12 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
         config_lib.validate(config)
     except config_lib.ConfigError as e:
         raise checks.RunError(str(e)) from None
+    try:
+        layout = sharding.select(config)
+    except config_lib.ConfigError as e:
+        raise checks.RunError(str(e)) from None
+    if not sharding.is_primary():  # process 0 prints and writes the logs (vdx/sharding.py)
+        out = console_lib.Console(progress=False, quiet=True)
     env = checks.make_env(config)
     checks.set_matmul_precision(config.matmul_precision)
     config_path = os.path.join(workdir, log_lib.CONFIG_FILE)
@@ -69,13 +83,13 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
             raise checks.RunError(str(e)) from None
     trainer = train.make_train(config, env)
     num_seeds = config.num_seeds
-    abstract = jax.eval_shape(lambda: train.init_seeds(trainer))
-    device = jax.devices()[0]
-    memory_line = checks.check_memory(abstract, config, device)
+    abstract = sharding.abstract_state(trainer, layout)  # the padded seed axis, sharded
+    device = next(d for d in layout.mesh.devices.flat if d.process_index == jax.process_index())
+    memory_line = checks.check_memory(abstract, config, device, layout)
     header = [
         f"vdx.run: {config.get('name') or '(unnamed)'} | env {config.env_name} | learner "
-        f"{config.learner} | {num_seeds} seed(s) | device {device.platform}:{device.id} "
-        f"({device.device_kind}) | matmul precision {jax.config.jax_default_matmul_precision}",
+        f"{config.learner} | {num_seeds} seed(s) | {layout.describe()} "
+        f"| matmul precision {jax.config.jax_default_matmul_precision}",
         "overrides: " + (", ".join(f"{k}={v!r}" for k, v in overrides.items())
                          if overrides else "none (the config file's values)")]
     if dry_run:
@@ -89,12 +103,13 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
         return EXIT_OK
 
     # ---- workdir: writable, ours alone, room for a checkpoint (all before anything compiles)
-    lock = _claim_workdir(workdir, config, abstract, out)
+    lock = _claim_workdir(workdir, config, abstract, out) if sharding.is_primary() else None
     try:
-        return _run_claimed(config, workdir, out, t_session, trainer, abstract, device,
+        return _run_claimed(config, workdir, out, t_session, trainer, abstract, layout,
                             header + [memory_line], overrides or {}, command)
     finally:
-        lock.release()
+        if lock is not None:
+            lock.release()
 
 
 def _claim_workdir(workdir: str, config, abstract, out) -> log_lib.WorkdirLock:
@@ -163,9 +178,10 @@ def resume_hint(workdir: str) -> str:
                                      if latest else "")
 
 
-def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, header, overrides,
+def _run_claimed(config, workdir, out, t_session, trainer, abstract, layout, header, overrides,
                  command) -> int:
     num_seeds = config.num_seeds
+    primary = sharding.is_primary()  # the others train their seeds and write checkpoint shards
     for line in header[:-1]:
         out.info(line)
     out.info(f"workdir: {os.path.abspath(workdir)} (resume: the same command with "
@@ -176,26 +192,31 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, hea
         checkpointer = ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints"),
                                              keep=config.keep_checkpoints)
         try:
-            restored = checkpointer.restore_latest(abstract, config, log=out.warn)
+            restored = checkpointer.restore_latest(abstract, config, log=out.warn,
+                                                   sharding=layout.sharding)
         except ckpt_lib.CheckpointMismatch as e:
             raise checks.RunError(str(e)) from None
         if restored is not None:
             state, meta = restored
+            state = sharding.freeze_padding(state, layout)  # saved on another device count
             step, wall_before, lines = meta["step"], meta["wall_seconds"], meta["metrics_lines"]
             out.info(f"resuming from the checkpoint of step {step} ({lines} evaluations logged, "
                      f"{wall_before:.0f} s so far)")
         else:
-            # Committed to the device like a restored state, so both compile to the same program.
-            state = jax.device_put(train.init_seeds(trainer), device)
+            # Sharded like a restored state, so both compile to the same program.
+            state = sharding.init_seeds(trainer, layout)
             step, wall_before, lines = 0, 0.0, 0
-        if os.path.isfile(os.path.join(workdir, log_lib.CONFIG_FILE)):
+        if not primary:
+            pass  # config.json and resumes.jsonl are process 0's
+        elif os.path.isfile(os.path.join(workdir, log_lib.CONFIG_FILE)):
             # the run keeps its own config.json; a resume is recorded beside it
             log_lib.record_resume(workdir, step, command, log_lib.read_config(workdir), config)
         else:
             log_lib.write_config(workdir, config)
         steps_to_env = config.num_envs * config.env_steps_per_train_step
-        log = log_lib.RunLog(workdir, config, resume_lines=lines,
-                             resume_env_steps=step * steps_to_env, console=out.info)
+        log = (log_lib.RunLog(workdir, config, resume_lines=lines,
+                              resume_env_steps=step * steps_to_env, console=out.info)
+               if primary else _UnwrittenLog(lines))
     except checks.RunError:
         raise
     except Exception as e:  # noqa: BLE001 - only file-system errors are turned into a line
@@ -206,12 +227,14 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, hea
                               "a directory this user can write, on a disk with free space") from None
 
     reported = set()
-    for seed, it, loss in divergence(state, trainer.diverged_loss_names):
+    status = seed_status(state, layout)
+    for seed, it, loss in divergence(status, trainer.diverged_loss_names):
         reported.add(seed)
         out.warn(f"seed {seed} diverged at step {it} ({loss}) before this resume; it stays "
                  f"frozen and out of the means")
 
-    evaluate_jit = jax.jit(jax.vmap(trainer.evaluate))
+    evaluate_jit = jax.jit(jax.vmap(trainer.evaluate), in_shardings=layout.sharding,
+                           out_shardings=layout.sharding)
     compiled: dict = {}
     compile_seconds = [0.0]  # left out of ETA and steps/s
 
@@ -232,11 +255,12 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, hea
     start_step = step
 
     def evaluation(train_means: dict, steps_per_second):
-        eval_metrics = per_seed(evaluate(state, eval_keys(config, step, num_seeds)))
+        keys = sharding.put(sharding.pad(eval_keys(config, step, num_seeds), layout), layout)
+        eval_metrics = per_seed(sharding.gather(evaluate(state, keys), layout))
         seed_metrics = {k: v for k, v in train_means.items() if k != "diverged"}
         seed_metrics.update(eval_metrics)
-        rec = log_lib.record(step, step * steps_to_env, seed_metrics, np.asarray(state.diverged),
-                             np.asarray(state.updates), wall(), steps_per_second)
+        rec = log_lib.record(step, step * steps_to_env, seed_metrics, status["diverged"],
+                             status["updates"], wall(), steps_per_second)
         log.log(rec)
         done = step - start_step
         elapsed = time.time() - t_loop - compile_seconds[0]
@@ -259,16 +283,17 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, hea
             n = min(config.eval_every, total - step)
             if n not in compiled:
                 t0 = time.time()
-                fn = trainer.sweep_chunk(n)
+                fn = trainer.sweep_chunk(n, sharding=layout.sharding)
                 # compiled ahead of time, so that steps/s and the ETA leave compilation out
                 compiled[n] = fn.lower(state).compile() if hasattr(fn, "lower") else fn
                 compile_seconds[0] += time.time() - t0
             t0 = time.time()
             state, metrics = compiled[n](state)
-            train_means = {k: np.asarray(v).mean(axis=1) for k, v in metrics.items()}
+            train_means = {k: v.mean(axis=1) for k, v in sharding.gather(metrics, layout).items()}
             step += n
             sps = n / max(time.time() - t0, 1e-9)
-            for seed, it, loss in divergence(state, trainer.diverged_loss_names):
+            status = seed_status(state, layout)
+            for seed, it, loss in divergence(status, trainer.diverged_loss_names):
                 if seed not in reported:
                     reported.add(seed)
                     out.warn(f"seed {seed} diverged at step {it} ({loss} became non-finite): "
@@ -288,8 +313,9 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, hea
         checkpointer.close()
         where = (f"the latest checkpoint is step {last_checkpoint}" if last_checkpoint >= 0
                  else "no checkpoint was written yet")
-        print(f"vdx.run: interrupted at step {step}; {where}; re-run the same command with "
-              f"{resume_hint(workdir)} to resume", file=sys.stderr, flush=True)
+        if primary:
+            print(f"vdx.run: interrupted at step {step}; {where}; re-run the same command with "
+                  f"{resume_hint(workdir)} to resume", file=sys.stderr, flush=True)
         return EXIT_INTERRUPTED
     except Exception as e:  # noqa: BLE001 - a full or unwritable disk mid-run: one line, exit 4
         problem = io_error(e)
@@ -314,10 +340,12 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, hea
     if last_rec is None:
         recs = log_lib.read_metrics(log.path) if os.path.exists(log.path) else []
         last_rec = recs[-1] if recs else {}
-    diverged = divergence(state, trainer.diverged_loss_names)
+    diverged = divergence(status, trainer.diverged_loss_names)
+    if not primary:
+        return EXIT_DIVERGED if diverged else EXIT_OK
     headline = console_lib.headline(last_rec) or "no evaluation"
     summary = (f"{step} train steps ({step * steps_to_env} env steps, "
-               f"{int(np.max(np.asarray(state.updates)))} gradient updates) in {wall():.1f} s; "
+               f"{int(np.max(status['updates']))} gradient updates) in {wall():.1f} s; "
                f"{headline} (mean of {num_seeds - len(diverged)} seed(s)"
                f"{f' of {len(groups)} grid settings: per setting above' if groups else ''}); "
                f"workdir {workdir}")
@@ -330,6 +358,19 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, device, hea
         return EXIT_DIVERGED
     print(f"vdx.run: finished: {summary}", flush=True)
     return EXIT_OK
+
+
+class _UnwrittenLog:
+    """The RunLog of a process other than 0: counts the records process 0 writes."""
+
+    def __init__(self, lines: int):
+        self.lines, self.path = lines, os.devnull
+
+    def log(self, rec: dict) -> None:
+        self.lines += 1
+
+    def close(self) -> None:
+        pass
 
 
 def disk_full_line(workdir: str, problem: OSError, doing: str, last_checkpoint: int,
