@@ -88,7 +88,11 @@ def test_readme_commands_run_in_order(tmp_path):
         if "vdx.run --list" in command:
             assert "pointmass_uvd" in proc.stdout and "CliffWalk" in proc.stdout, command
         elif "--dry-run" in command:
-            assert "nothing trained" in proc.stdout and "overrides: critic_lr" in proc.stdout
+            assert "nothing trained" in proc.stdout, command
+            if "--config.critic_lr" in command:
+                assert "overrides: critic_lr" in proc.stdout, command
+            if "--config.devices" in command or "num_seeds" in command:
+                assert "device(s)" in proc.stdout, command  # the per-device memory estimate
         elif "vdx.run" in command:
             assert "vdx.run: finished:" in proc.stdout, command
         if "vdx.demos" not in command:  # (vdx/demos.py imports envs itself)
