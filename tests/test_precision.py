@@ -100,3 +100,15 @@ def test_point_mass_learns_with_the_actor_and_critics_in_bf16(learner):
     history = train_and_evaluate(c, 6_000)
     final = float(history[-1]["eval_success_any"][0])
     assert final >= 0.9, [float(h["eval_success_any"][0]) for h in history]
+
+
+def test_bf16_matmul_under_vmap_over_seeds():
+    """A seed sweep vmaps every network: the bf16 matmul and its gradients batch (XLA:CPU has no
+    batched bf16 x bf16 -> f32 dot; vdx/precision.py multiplies the rounded values as f32)."""
+    x, w, g = _data()
+    xs, ws = jnp.stack([x, 2 * x]), jnp.stack([w, -w])
+    ys = jax.jit(jax.vmap(lambda x, w: precision.matmul(x, w, "bf16")))(xs, ws)
+    np.testing.assert_array_equal(ys[0], precision.matmul(x, w, "bf16"))
+    grads = jax.jit(jax.vmap(jax.grad(lambda w, x: jnp.sum(precision.matmul(x, w, "bf16") * g))))(
+        ws, xs)
+    assert grads.shape == ws.shape and bool(jnp.all(jnp.isfinite(grads)))

@@ -1,0 +1,40 @@
+"""The pure parts of the benchmark scripts: throughput.py's variants and profile_step.py's
+attribution of device kernels to named scopes."""
+
+import os
+import sys
+
+import pytest
+from conftest import REPO
+
+sys.path.insert(0, os.path.join(REPO, "benchmarks"))
+import profile_step  # noqa: E402
+import throughput  # noqa: E402
+
+
+def test_variants_parse_into_names_and_overrides():
+    assert throughput.parse_variant("base") == ("base", [])
+    assert throughput.parse_variant("bf16:actor_precision=bf16,critic_precision=bf16") == (
+        "bf16", ["actor_precision=bf16", "critic_precision=bf16"])
+
+
+def test_kernels_count_towards_the_innermost_named_scope():
+    hlo = "\n".join([
+        '  %fusion.1 = f32[4] fusion(%p), kind=kLoop, metadata={op_name="jit(f)/while/body/'
+        'critic_step/transpose(jvp(TwinCritic))/dot_general" source_file="x.py"}',
+        '  ROOT %fusion.2 = f32[4] fusion(%q), metadata={op_name="jit(f)/env_step/vmap()/add"}',
+        '  %copy.3 = f32[4] copy(%r)',
+    ])
+    names = profile_step.op_names(hlo)
+    assert profile_step.scope_of(names["fusion.1"]) == "critic_step"
+    assert profile_step.scope_of(names["fusion.2"]) == "env_step"
+    events = [{"ph": "X", "ts": 0, "dur": 10, "args": {"hlo_op": "fusion.1"}},
+              {"ph": "X", "ts": 5, "dur": 10, "args": {"hlo_op": "fusion.2"}},
+              {"ph": "X", "ts": 30, "dur": 4, "args": {"hlo_op": "copy.3"}},
+              {"ph": "X", "ts": 0, "dur": 40, "args": {"hlo_op": "while.4"}}]  # a container
+    summary = profile_step.summarize(events, names, updates=2)
+    assert summary["kernels"] == 3 and summary["kernels_per_update"] == 1.5
+    assert summary["scopes"]["critic_step"]["seconds"] == pytest.approx(10e-6)
+    assert summary["scopes"]["copy (xla)"]["kernels"] == 1
+    # busy time is the union of the intervals: [0, 15] and [30, 34]
+    assert profile_step.busy_seconds(events[:3]) == pytest.approx(19e-6)
