@@ -33,6 +33,13 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FAST_COMPILE = "--xla_backend_optimization_level=0"
 
 
+def experiment(name: str, arg: str = ""):
+    """The config of experiments/NAME.py[:ARG], loaded as the runner loads it."""
+    from vdx import cli
+    path = os.path.join(REPO, "experiments", f"{name}.py")
+    return cli.load_config_file(f"{path}:{arg}" if arg else path)
+
+
 def cli_env(fast_compile: bool = False) -> dict:
     """Environment of a CLI subprocess: CPU, the shared compilation cache, the repo importable."""
     env = dict(os.environ)

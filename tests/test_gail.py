@@ -8,29 +8,19 @@ untrained one does not."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import os
 import types
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import REPO
+from conftest import experiment as _experiment
 
 from vdx import agents, presets, train
 from vdx import config as config_lib
 from vdx.agents import gail
 from vdx.agents.base import Learner, Sample
-
-
-def _experiment(name: str, arg: str = ""):
-    spec = importlib.util.spec_from_file_location(name, os.path.join(REPO, "experiments",
-                                                                     f"{name}.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.get_config(arg)
 
 
 # ------------------------------------------------------------------------------ pure functions

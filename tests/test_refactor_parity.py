@@ -1,13 +1,13 @@
 """The learner-interface refactor preserves behaviour: smoke runs of 2 seeds give the per-seed
 metrics recorded with the pre-refactor trainer (tests/data/refactor_baseline.json, written by
 tests/data/record_refactor_baseline_pre_fbb2a27.py at commit 2514064's parent fbb2a27)."""
-import importlib.util
 import json
 import os
 
 import jax
 import numpy as np
 import pytest
+from conftest import experiment
 
 from vdx import train
 
@@ -16,10 +16,7 @@ STEPS = 120  # as recorded
 
 
 def _config(domain, learner):
-    spec = importlib.util.spec_from_file_location("c", f"experiments/{domain}_{learner}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    c = module.get_config("smoke")
+    c = experiment(f"{domain}_{learner}", "smoke")
     c.num_seeds = 2
     return c
 

@@ -15,20 +15,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import REPO, run_cli
+from conftest import experiment as _experiment
 
 from vdx import buffers, flows, networks, train
 from vdx import config as config_lib
 from vdx import demos as demos_lib
 from vdx.agents import vdi
 from vdx.agents.base import Transition
-
-
-def _experiment(name: str, arg: str = ""):
-    spec = importlib.util.spec_from_file_location(name, os.path.join(REPO, "experiments",
-                                                                     f"{name}.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.get_config(arg)
 
 
 def _log_normal_mean(x):
