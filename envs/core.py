@@ -170,3 +170,21 @@ def _import_all() -> None:
         except ModuleNotFoundError as e:  # a room not built yet
             if e.name != module:
                 raise
+
+
+def offscreen_renderer(owner: str, model, renderer, width: int, height: int):
+    """`renderer` if it draws `width` x `height` already, else a new `mujoco.Renderer` of `model`
+    (its offscreen buffer grown to fit); a RuntimeError naming `owner` (the env class) and the
+    fix where this machine can create no OpenGL context."""
+    if renderer is not None and (renderer.width, renderer.height) == (width, height):
+        return renderer
+    import mujoco  # (imported only where an env renders)
+    model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+    model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+    try:
+        return mujoco.Renderer(model, height=height, width=width)
+    except Exception as e:  # no GL context on this machine
+        raise RuntimeError(
+            f"{owner}.render needs an OpenGL context, which this machine could not create "
+            f"({type(e).__name__}: {e}); on a headless machine set MUJOCO_GL=egl (GPU) or "
+            "MUJOCO_GL=osmesa (CPU) before importing mujoco.") from e

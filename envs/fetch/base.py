@@ -44,7 +44,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs.core import Env, State, make_state
+from envs.core import Env, State, make_state, offscreen_renderer
 
 ASSETS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "assets")
 
@@ -337,18 +337,8 @@ class FetchEnv(Env):
         model.site_pos[self._target_site] = np.asarray(state.desired_goal, np.float64)
         try:
             mujoco.mj_forward(model, data)
-            if self._renderer is None or (self._renderer.width, self._renderer.height) != (
-                    width, height):
-                model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
-                model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-                try:
-                    self._renderer = mujoco.Renderer(model, height=height, width=width)
-                except Exception as e:  # no GL context on this machine
-                    raise RuntimeError(
-                        f"{type(self).__name__}.render needs an OpenGL context, which this "
-                        f"machine could not create ({type(e).__name__}: {e}); on a headless "
-                        "machine set MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (CPU) before "
-                        "importing mujoco.") from e
+            self._renderer = offscreen_renderer(type(self).__name__, model, self._renderer,
+                                                width, height)
             if camera is None:
                 cam = mujoco.MjvCamera()
                 cam.distance, cam.azimuth = _CAMERA["distance"], _CAMERA["azimuth"]

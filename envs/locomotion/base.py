@@ -46,7 +46,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs.core import Env, State, make_state
+from envs.core import Env, State, make_state, offscreen_renderer
 
 ASSETS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "assets")
 
@@ -281,17 +281,8 @@ class LocomotionEnv(Env):
         data.qpos[:] = np.asarray(qpos, np.float64)
         data.qvel[:] = np.asarray(qvel, np.float64)
         mujoco.mj_forward(model, data)
-        if self._renderer is None or (self._renderer.width, self._renderer.height) != (width,
-                                                                                     height):
-            model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
-            model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-            try:
-                self._renderer = mujoco.Renderer(model, height=height, width=width)
-            except Exception as e:  # no GL context on this machine
-                raise RuntimeError(
-                    f"{type(self).__name__}.render needs an OpenGL context, which this machine "
-                    f"could not create ({type(e).__name__}: {e}); on a headless machine set "
-                    "MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (CPU) before importing mujoco.") from e
+        self._renderer = offscreen_renderer(type(self).__name__, model, self._renderer, width,
+                                            height)
         cam = mujoco.MjvCamera()
         cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
         cam.trackbodyid = 1
