@@ -108,3 +108,23 @@ def test_evaluation_reports_both_success_definitions():
     metrics = jax.jit(trainer.evaluate)(state, jax.random.key(1))
     assert set(metrics) >= {"eval_return", "eval_success_any", "eval_success_final"}
     assert float(metrics["eval_success_any"]) >= float(metrics["eval_success_final"])
+
+
+@pytest.mark.parametrize("learner", ["her", "uvd"])
+def test_compiled_chunk_never_copies_the_replay_buffer(learner):
+    """A train step writes its transitions into the donated buffer in place and samples from it:
+    no copy in the compiled sweep chunk is as large as one of the buffer's fields (issue 14: no
+    whole-buffer copies per step). The copies XLA keeps are of parameters and small batches."""
+    import re
+
+    c = vconfig.smoke(presets.pointmass(learner))
+    c.num_envs, c.updates_per_train_step, c.num_seeds = 4, 4, 2
+    trainer = train.make_train(c)
+    abstract = jax.eval_shape(lambda: train.init_seeds(trainer))
+    text = trainer.sweep_chunk(3).lower(abstract).compile().as_text()
+    copies = [int(np.prod([int(d) for d in dims.split(",") if d]))
+              for dims in re.findall(r"= \w+\[([\d,]*)\]\S* copy\(", text)]
+    field_sizes = [int(np.prod(x.shape)) for x in jax.tree.leaves(abstract.buffer)
+                   if x.ndim >= 3]  # (seeds, envs, slots, ...) data fields
+    assert copies and field_sizes and min(field_sizes) >= c.num_seeds * c.replay_size
+    assert max(copies) < min(field_sizes), (max(copies), min(field_sizes))
