@@ -107,7 +107,7 @@ def summarize(events: list[dict], names: dict[str, str], updates: int) -> dict:
         by_op[(op, names.get(op, "")[-120:])] += dur
     kernel_s = sum(by_scope.values())
     return {
-        "kernel_seconds": kernel_s, "kernels": len(events),
+        "kernel_seconds": kernel_s, "device_busy_s": busy_seconds(events), "kernels": len(events),
         "kernels_per_update": len(events) / max(updates, 1),
         "scopes": {k: {"seconds": v, "fraction": v / max(kernel_s, 1e-12),
                        "kernels": count_scope[k]} for k, v in by_scope.most_common()},
@@ -152,7 +152,7 @@ def main():
     events = device_events(trace)
     updates = args.chunk * c.updates_per_train_step * args.seeds
     summary = summarize(events, op_names(compiled.as_text()), updates)
-    busy = busy_seconds([e for e in events if not e["args"]["hlo_op"].startswith(CONTAINERS)])
+    busy = summary["device_busy_s"]
     result = {"device": jax.devices()[0].device_kind, "config": args.config,
               "overrides": args.set, "seeds": args.seeds, "envs_per_seed": args.envs,
               "chunk": args.chunk, "updates_per_train_step": c.updates_per_train_step,
@@ -160,7 +160,7 @@ def main():
               "xla_flags": os.environ.get("XLA_FLAGS", ""), "compile_s": compile_s,
               "chunk_s_untraced": untraced_s, "chunk_s_traced": traced_s,
               "updates_per_s_untraced": updates / untraced_s,
-              "device_busy_s": busy, "device_idle_fraction": 1.0 - busy / traced_s,
+              "device_idle_fraction": 1.0 - busy / traced_s,
               "trace": path, **summary}
     print(f"device {result['device']}  {args.config} {' '.join(args.set)}  seeds {args.seeds}  "
           f"envs {args.envs}  chunk {args.chunk}: {untraced_s:.3f} s untraced "

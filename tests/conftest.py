@@ -16,6 +16,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import textwrap
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 _CACHE = os.environ.get("VDX_TEST_JAX_CACHE", os.path.join(tempfile.gettempdir(),
@@ -75,3 +76,32 @@ def shared_once(tmp_path_factory, name: str, make) -> dict:
         result = make(str(directory))
         done.write_text(json.dumps(result))
         return result
+
+
+def tiny_config(seeds: int = 2, steps: int = 100) -> str:
+    """The source of a tiny CliffWalk TD3 config file (a checkpoint at every one of its
+    evaluations, every 25 steps) for runner, checkpoint and sharding tests."""
+    return textwrap.dedent("""
+    from vdx import config as C
+
+    def get_config(arg=None):
+        c = C.base_config()
+        c.name = "tiny"
+        c.env_name = "CliffWalk"
+        c.learner = "td3"
+        c.num_seeds = {seeds}
+        c.num_envs = 2
+        c.replay_size = 2000
+        c.min_replay_size = 64
+        c.batch_size = 32
+        c.actor_hidden = (32, 32)
+        c.critic_hidden = (32, 32)
+        c.actor_burnin = 10
+        c.uvd.density_window = 500
+        c.vdi.density_window = 500
+        c.eval_every = 25
+        c.num_train_steps = {steps}
+        c.eval_episodes = 4
+        c.checkpoint_minutes = 0.0  # a checkpoint at every evaluation: the tests use several
+        return c
+    """).format(seeds=seeds, steps=steps)

@@ -20,6 +20,7 @@ import pytest
 
 import envs
 from envs.fetch import FetchEnv
+from envs.fetch.reference import patch_gymnasium_robotics
 from envs.fetch.scripted import push_policy, reach_policy
 
 T = 50  # episode length: one rollout call is one full episode
@@ -32,37 +33,6 @@ B_SMALL = 16
 
 
 # --------------------------------------------------------------------------- reference (gymnasium)
-def _patch_gymnasium_robotics():
-    """gymnasium-robotics 1.4.2's joint helpers compare `model.jnt_type[i]` (np.int32) with the
-    `mujoco.mjtJoint` enum, which mujoco 4.x no longer makes equal: replace the four helpers with
-    ones that compare ints. Test-only; the helpers are otherwise unchanged."""
-    import mujoco
-    from gymnasium_robotics.utils import mujoco_utils as mu
-
-    def width(model, name, vel):
-        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
-        assert jid != -1, f"Joint with name '{name}' is not part of the model!"
-        kind = int(model.jnt_type[jid])
-        n = {int(mujoco.mjtJoint.mjJNT_FREE): (7, 6),
-             int(mujoco.mjtJoint.mjJNT_BALL): (4, 3)}.get(kind, (1, 1))[vel]
-        return (model.jnt_dofadr if vel else model.jnt_qposadr)[jid], n
-
-    def getter(vel):
-        def get(model, data, name):
-            adr, n = width(model, name, vel)
-            return (data.qvel if vel else data.qpos)[adr:adr + n].copy()
-        return get
-
-    def setter(vel):
-        def set_(model, data, name, value):
-            adr, n = width(model, name, vel)
-            (data.qvel if vel else data.qpos)[adr:adr + n] = np.asarray(value)
-        return set_
-
-    mu.get_joint_qpos, mu.get_joint_qvel = getter(0), getter(1)
-    mu.set_joint_qpos, mu.set_joint_qvel = setter(0), setter(1)
-
-
 @pytest.fixture(scope="module")
 def ref():
     """ref(task) -> the unwrapped gymnasium-robotics Fetch{task}-v4 env (cached)."""
@@ -70,7 +40,7 @@ def ref():
     import gymnasium as gym
     import gymnasium_robotics
 
-    _patch_gymnasium_robotics()
+    patch_gymnasium_robotics()
     gym.register_envs(gymnasium_robotics)
     return functools.lru_cache(None)(lambda task: gym.make(f"Fetch{task}-v4").unwrapped)
 

@@ -182,11 +182,7 @@ def test_gail_declares_the_rollout_and_acts_with_its_own_gaussian():
 ])
 def test_config_validation_names_the_field(field, value, accepted):
     c = _experiment("pointmass_gail")
-    node, *rest = field.split(".")
-    if rest:
-        c[node][rest[0]] = value
-    else:
-        c[node] = value
+    c.update_from_flattened_dict({field: value})
     with pytest.raises(config_lib.ConfigError) as e:
         config_lib.validate(c)
     message = str(e.value)

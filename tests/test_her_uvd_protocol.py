@@ -189,11 +189,7 @@ def test_fetch_preset_holds_the_corrections_and_figure_1_configs_keep_theirs():
                                          ("optimizer", "torch"), ("target_delay", 0)])
 def test_new_options_fail_in_one_line(field, value):
     c = presets.fetch("push", "her")
-    node, *rest = field.split(".")
-    if rest:
-        c[node][rest[0]] = value
-    else:
-        c[node] = value
+    c.update_from_flattened_dict({field: value})
     with pytest.raises(config_lib.ConfigError) as err:
         config_lib.validate(c)
     assert f"config.{field}=" in str(err.value) and "\n" not in str(err.value)

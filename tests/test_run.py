@@ -15,36 +15,13 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import run_cli, shared_once
+from conftest import run_cli, shared_once, tiny_config
 
 from vdx import checkpoint as ckpt_lib
 from vdx import logging as log_lib
 from vdx import checks, cli, loop
 
-TINY = textwrap.dedent("""
-    from vdx import config as C
-
-    def get_config(arg=None):
-        c = C.base_config()
-        c.name = "tiny"
-        c.env_name = "CliffWalk"
-        c.learner = "td3"
-        c.num_seeds = 2
-        c.num_envs = 2
-        c.replay_size = 2000
-        c.min_replay_size = 64
-        c.batch_size = 32
-        c.actor_hidden = (32, 32)
-        c.critic_hidden = (32, 32)
-        c.actor_burnin = 10
-        c.uvd.density_window = 500
-        c.vdi.density_window = 500
-        c.eval_every = 25
-        c.num_train_steps = 100
-        c.eval_episodes = 4
-        c.checkpoint_minutes = 0.0  # a checkpoint at every evaluation: the tests use several
-        return c
-    """)
+TINY = tiny_config(seeds=2, steps=100)
 STEPS = [0, 25, 50, 75, 100]
 
 

@@ -25,34 +25,11 @@ import textwrap
 import jax
 import numpy as np
 import pytest
-from conftest import FAST_COMPILE, REPO, cli_env
+from conftest import FAST_COMPILE, REPO, cli_env, tiny_config
 
 from vdx import checkpoint as ckpt_lib
 from vdx import cli, train
 from vdx import logging as log_lib
-
-TINY = textwrap.dedent("""
-    from vdx import config as C
-
-    def get_config(arg=None):
-        c = C.base_config()
-        c.name = "tiny"
-        c.env_name = "CliffWalk"
-        c.learner = "td3"
-        c.num_seeds = {seeds}
-        c.num_envs = 2
-        c.replay_size = 2000
-        c.min_replay_size = 64
-        c.batch_size = 32
-        c.actor_hidden = (32, 32)
-        c.critic_hidden = (32, 32)
-        c.actor_burnin = 10
-        c.eval_every = 25
-        c.checkpoint_minutes = 0.0  # a checkpoint at every evaluation (step 25 is resumed)
-        c.num_train_steps = 50
-        c.eval_episodes = 4
-        return c
-    """)
 
 # Runs in a subprocess with 6 CPU devices: the CLI runs of a 6-seed sweep on 4, 3 and 1 devices,
 # the resumes of the 4-device run's step-25 checkpoint on 1 and 2 devices, and at the trainer
@@ -155,7 +132,7 @@ def _final_state(workdir, config_file, step):
 def device_sweep(tmp_path_factory):
     root = tmp_path_factory.mktemp("devices")
     config_file = root / "tiny6.py"
-    config_file.write_text(TINY.format(seeds=6))
+    config_file.write_text(tiny_config(seeds=6, steps=50))
     env = cli_env()
     env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count=6 {FAST_COMPILE}"
     proc = subprocess.run([sys.executable, "-c", DEVICE_SCRIPT, str(config_file), str(root)],
@@ -216,7 +193,7 @@ def _free_port() -> int:
 
 def test_two_process_shard_sweep_matches_single_process(tmp_path):
     config_file = tmp_path / "tiny4.py"
-    config_file.write_text(TINY.format(seeds=4))
+    config_file.write_text(tiny_config(seeds=4, steps=50))
     command = [sys.executable, "-m", "vdx.run", "--config", str(config_file)]
     port = _free_port()
     processes = []

@@ -29,6 +29,7 @@ Timing: `wall_s` is training wall-clock (env steps, replay, updates), evaluation
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import platform
@@ -40,43 +41,17 @@ import numpy as np
 ENV_ID = "FetchPush-v4"  # the newest FetchPush that gymnasium-robotics 1.4.2 registers
 
 
-def patch_gymnasium_robotics() -> bool:
-    """gymnasium-robotics 1.4.2's joint helpers compare `model.jnt_type[i]` (np.int32) with the
-    `mujoco.mjtJoint` enum, which mujoco 4.x no longer makes equal (FetchPush-v4's reset then fails
-    an assertion). Replaces the four helpers with ones that compare ints, as vdx's
-    tests/test_fetch.py does; only when the comparison is broken. Returns whether it patched."""
-    import mujoco
-    from gymnasium_robotics.utils import mujoco_utils as mu
+def _reference_module():
+    """vdx's envs/fetch/reference.py, loaded from its file: the peer's process needs none of
+    vdx's own packages (importing the `envs` package would need jax and MJX)."""
+    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "envs", "fetch",
+                        "reference.py")
+    spec = importlib.util.spec_from_file_location("vdx_fetch_reference", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
-    hinge = mujoco.MjModel.from_xml_string(
-        '<mujoco><worldbody><body><joint type="hinge"/><geom size=".1"/></body></worldbody>'
-        '</mujoco>').jnt_type[0]
-    if hinge in (mujoco.mjtJoint.mjJNT_HINGE,):  # the helpers' own test (`in` calls enum.__eq__)
-        return False
 
-    def width(model, name, vel):
-        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
-        assert jid != -1, f"Joint with name '{name}' is not part of the model!"
-        kind = int(model.jnt_type[jid])
-        n = {int(mujoco.mjtJoint.mjJNT_FREE): (7, 6),
-             int(mujoco.mjtJoint.mjJNT_BALL): (4, 3)}.get(kind, (1, 1))[vel]
-        return (model.jnt_dofadr if vel else model.jnt_qposadr)[jid], n
-
-    def getter(vel):
-        def get(model, data, name):
-            adr, n = width(model, name, vel)
-            return (data.qvel if vel else data.qpos)[adr:adr + n].copy()
-        return get
-
-    def setter(vel):
-        def set_(model, data, name, value):
-            adr, n = width(model, name, vel)
-            (data.qvel if vel else data.qpos)[adr:adr + n] = np.asarray(value)
-        return set_
-
-    mu.get_joint_qpos, mu.get_joint_qvel = getter(0), getter(1)
-    mu.set_joint_qpos, mu.set_joint_qvel = setter(0), setter(1)
-    return True
 
 
 def make_env(seed: int | None = None):
@@ -162,7 +137,7 @@ def main(argv=None) -> int:
     device_name = torch.cuda.get_device_name(0) if device.startswith("cuda") else (
         f"cpu ({platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"{torch.get_num_threads()} torch threads)")
-    patched = patch_gymnasium_robotics()
+    patched = _reference_module().patch_gymnasium_robotics()
 
     env, eval_env = make_env(args.seed), make_env(args.seed + 10_000)
     n_actions = env.action_space.shape[0]
