@@ -112,3 +112,10 @@ def test_bf16_matmul_under_vmap_over_seeds():
     grads = jax.jit(jax.vmap(jax.grad(lambda w, x: jnp.sum(precision.matmul(x, w, "bf16") * g))))(
         ws, xs)
     assert grads.shape == ws.shape and bool(jnp.all(jnp.isfinite(grads)))
+
+
+def test_the_run_header_names_the_networks_off_the_global_precision():
+    c = presets.pointmass("uvd")
+    assert precision.header(c) == ""
+    c.actor_precision, c.critic_precision = "bf16", "tf32"
+    assert precision.header(c) == " (actor bf16, critic tf32: float32 on cpu)"

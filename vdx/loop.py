@@ -20,6 +20,7 @@ from vdx import checks
 from vdx import config as config_lib
 from vdx import console as console_lib
 from vdx import logging as log_lib
+from vdx import precision
 from vdx import sharding
 from vdx import train
 
@@ -104,7 +105,8 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
     header = [
         f"vdx.run: {config.get('name') or '(unnamed)'} | env {config.env_name} | learner "
         f"{config.learner} | {num_seeds} seed(s) | {layout.describe()} "
-        f"| matmul precision {jax.config.jax_default_matmul_precision}",
+        f"| matmul precision {jax.config.jax_default_matmul_precision}"
+        f"{precision.header(config)}",
         "overrides: " + (", ".join(f"{k}={v!r}" for k, v in overrides.items())
                          if overrides else "none (the config file's values)")]
     if dry_run:

@@ -33,11 +33,16 @@ def check(field: str, name: str) -> None:
         raise ValueError(f"config.{field}={name!r} is invalid: accepted: {', '.join(PRECISIONS)}")
 
 
-def describe(name: str) -> str:
-    """`name` as it runs on this backend ("tf32 (float32 on cpu)" where there is no TF32)."""
-    if name == "tf32" and jax.default_backend() == "cpu":
-        return "tf32 (float32 on cpu)"
-    return name
+def header(config) -> str:
+    """The networks whose precision is not "global", for the run's header line, e.g.
+    " (actor bf16, critic tf32: float32 on cpu)"; "" when every network follows the global one."""
+    parts = []
+    for network in ("actor", "critic", "flow"):
+        name = config[f"{network}_precision"]
+        if name != "global":
+            cpu = name == "tf32" and jax.default_backend() == "cpu"
+            parts.append(f"{network} {name}{': float32 on cpu' if cpu else ''}")
+    return f" ({', '.join(parts)})" if parts else ""
 
 
 def _bf16_dot(a: jax.Array, b: jax.Array, dimension_numbers) -> jax.Array:
