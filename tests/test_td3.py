@@ -54,11 +54,12 @@ def test_critic_target_and_loss_match_hand_computation():
     expected_y = R + 0.9 * (1 - TERM) * np.minimum(q1_next, q2_next)
     np.testing.assert_allclose(y, expected_y, rtol=1e-6)
 
-    loss, q_mean = td3.critic_loss(ac, params.critic, S, A, y)
+    loss, q_stats = td3.critic_loss(ac, params.critic, S, A, y)
     q1, q2 = S[:, 0] + 2 * A[:, 0], 0.5 * S[:, 0] + A[:, 0] + 1
     expected_loss = np.mean((q1 - expected_y) ** 2) + np.mean((q2 - expected_y) ** 2)
     np.testing.assert_allclose(loss, expected_loss, rtol=1e-6)
-    np.testing.assert_allclose(q_mean, q1.mean(), rtol=1e-6)
+    np.testing.assert_allclose(q_stats["q_mean"], q1.mean(), rtol=1e-6)
+    np.testing.assert_allclose(q_stats["q_max"], q1.max(), rtol=1e-6)
 
     actor_loss = td3.actor_loss(ac, params.actor, params.critic, S)
     np.testing.assert_allclose(actor_loss, -np.mean(S[:, 0] + 2 * np.tanh(S[:, 0])), rtol=1e-6)

@@ -27,6 +27,7 @@ CHOICES = {
     "observation_normalizer": ("", "fetch_slide"),  # network inputs: raw / the authors' Slide one
     "her.reward": ("recomputed", "future_achieved"),  # standard HER / the authors' (agents/her.py)
     "critic_output": ("", "linear", "tanh"),  # "" = the learner's default
+    "network_init": ("flax", "torch"),  # dense layers' initial weights (vdx/networks.py)
     "her.strategy": ("future", "final"),
     "uvd.offset_distribution": ("uniform", "geometric"),
     "demos.variant": ("states", "states+previous_action"),  # vdx.demos.VARIANTS
@@ -87,6 +88,13 @@ def base_config() -> ml_collections.ConfigDict:
     c.activation = "leaky_relu"
     c.critic_output = ""  # "" = the learner's CRITIC_OUTPUT: tanh for td3/her, linear for uvd
     c.critic_output_scale = 50.0
+    # () or (low, high): the critic's TD target y clipped to [low, high] (OpenAI baselines' HER:
+    # (-1/(1-gamma), 0), the range of returns of rewards in [-1, 0]; the authors' code: none)
+    c.critic_target_clip = ()
+    # Initial weights of every dense layer: "flax" (lecun normal kernels, zero biases) or "torch"
+    # (torch.nn.Linear's: kernel and bias uniform in +-1/sqrt(fan_in), the authors' networks);
+    # the actor's last layer is N(0, 0.01^2) with zero bias either way (reference protocol)
+    c.network_init = "flax"
     # Matmul precision per network (vdx/precision.py): global | float32 | tf32 | bf16
     c.actor_precision = "global"
     c.critic_precision = "global"
@@ -265,6 +273,12 @@ def _validate_runner(c: ml_collections.ConfigDict) -> None:
         value = _get(c, path)
         if not _number(value) or not test(value):
             _fail(path, value, f"accepted: {accepted}")
+    clip = c.critic_target_clip
+    if not (isinstance(clip, (list, tuple)) and (len(clip) == 0 or (
+            len(clip) == 2 and all(_number(v) and math.isfinite(v) for v in clip)
+            and clip[0] < clip[1]))):
+        _fail("critic_target_clip", clip, "accepted: () (no clipping) or (low, high) with "
+                                          "finite low < high, e.g. (-50.0, 0.0)")
     from vdx.networks import ACTIVATIONS
     if c.activation not in ACTIVATIONS:
         _fail("activation", c.activation,

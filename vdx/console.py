@@ -78,10 +78,16 @@ def group_lines(rec: dict, groups, prefix: str = "  setting ") -> list[str]:
     return out
 
 
+# shown on every step line where a learner reports them (vdx/agents/td3.py: a tanh critic head's
+# saturated fraction and Q's batch max, the collapse of issue 23)
+CRITIC_DIAGNOSTICS = ("critic_saturation", "q_max")
+
+
 def eval_line(rec: dict, eta: float | None = None) -> str:
     shown = [f"step {rec['step']}", f"env_steps {rec['env_steps']}"]
     evals = [f"{k} {fmt(v)}" for k, v in rec.items() if k.startswith("eval_") and "/" not in k]
-    train = [f"{k} {fmt(rec[k])}" for k in sorted(rec) if k.endswith("_loss") or k.endswith("_nll")
+    train = [f"{k} {fmt(rec[k])}" for k in sorted(rec)
+             if (k.endswith("_loss") or k.endswith("_nll") or k in CRITIC_DIAGNOSTICS)
              if "/" not in k and rec[k] is not None]
     line = " | ".join(shown + [" ".join(evals)] + ([" ".join(train)] if train else []))
     if rec.get("steps_per_second"):

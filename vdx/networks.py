@@ -4,7 +4,9 @@
   protocol), so a new policy outputs actions near 0.
 - Twin critics Q1, Q2(s, a): two independent heads created by one `nn.vmap`-ed init (a leading
   axis of size 2 on every parameter), evaluated in one call. Output either linear (UVD: the
-  density is unbounded above) or `scale * tanh(x)` (TD3 and HER: [-50, 50], appendix A).
+  density is unbounded above) or `scale * tanh(x)` (TD3 and HER: [-50, 50], appendix A);
+  `TwinCritic.saturated` marks the Q values whose tanh has no slope left.
+- Initial weights (`dense`): flax's default or torch.nn.Linear's (the authors' code).
 
 Networks are flax.linen modules; their parameters are plain pytrees and all calls go through
 `module.apply({"params": p}, ...)`, so learners stay pure functions over pytrees. Every layer
@@ -31,6 +33,26 @@ ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
 }
 
 CRITIC_OUTPUTS = ("linear", "tanh")
+INITS = ("flax", "torch")
+SATURATION_PREACTIVATION = 3.0  # |x| beyond which tanh(x) counts as saturated (slope < 0.01)
+
+
+def dense(size: int, fan_in: int, init: str, dot_general) -> nn.Dense:
+    """One dense layer with `init`ial weights: "flax" (lecun normal kernel, zero bias) or
+    "torch" (torch.nn.Linear's default: kernel and bias uniform in +-1/sqrt(fan_in), which is
+    kaiming_uniform(a=sqrt(5)); 1/sqrt(3) of flax's kernel standard deviation)."""
+    if init == "flax":
+        return nn.Dense(size, dot_general=dot_general)
+    if init != "torch":
+        raise ValueError(f"network_init={init!r}; accepted: {', '.join(INITS)}")
+    bound = 1.0 / fan_in ** 0.5
+
+    def bias_init(key, shape, dtype=jnp.float32):
+        return jax.random.uniform(key, shape, dtype, -bound, bound)
+
+    return nn.Dense(size, dot_general=dot_general,
+                    kernel_init=nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform"),
+                    bias_init=bias_init)
 
 
 def activation(name: str) -> Callable[[jax.Array], jax.Array]:
@@ -45,17 +67,18 @@ class MLP(nn.Module):
     hidden_sizes: Sequence[int]
     output_size: int
     activation: str = "leaky_relu"
-    last_layer_std: float | None = None  # None: the default (lecun normal) init
+    last_layer_std: float | None = None  # None: the last layer initialised as the others
     precision: str = "global"  # matmul precision of every layer (`vdx.precision.PRECISIONS`)
+    initializer: str = "flax"  # initial weights of the layers (`dense`)
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         act = activation(self.activation)
         dot_general = precision_lib.dot_general(self.precision)
         for size in self.hidden_sizes:
-            x = act(nn.Dense(size, dot_general=dot_general)(x))
+            x = act(dense(size, x.shape[-1], self.initializer, dot_general)(x))
         if self.last_layer_std is None:
-            return nn.Dense(self.output_size, dot_general=dot_general)(x)
+            return dense(self.output_size, x.shape[-1], self.initializer, dot_general)(x)
         return nn.Dense(self.output_size, dot_general=dot_general,
                         kernel_init=nn.initializers.normal(self.last_layer_std),
                         bias_init=nn.initializers.zeros)(x)
@@ -69,11 +92,12 @@ class Actor(nn.Module):
     activation: str = "leaky_relu"
     last_layer_std: float = 0.01
     precision: str = "global"
+    initializer: str = "flax"
 
     @nn.compact
     def __call__(self, state: jax.Array) -> jax.Array:
         return jnp.tanh(MLP(self.hidden_sizes, self.action_size, self.activation,
-                            self.last_layer_std, self.precision)(state))
+                            self.last_layer_std, self.precision, self.initializer)(state))
 
 
 class Critic(nn.Module):
@@ -84,11 +108,12 @@ class Critic(nn.Module):
     output: str = "linear"
     output_scale: float = 50.0
     precision: str = "global"
+    initializer: str = "flax"
 
     @nn.compact
     def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
-        q = MLP(self.hidden_sizes, 1, self.activation,
-                precision=self.precision)(jnp.concatenate([state, action], -1))[..., 0]
+        q = MLP(self.hidden_sizes, 1, self.activation, precision=self.precision,
+                initializer=self.initializer)(jnp.concatenate([state, action], -1))[..., 0]
         if self.output == "tanh":
             return self.output_scale * jnp.tanh(q)
         if self.output != "linear":
@@ -104,10 +129,20 @@ class TwinCritic(nn.Module):
     output: str = "linear"
     output_scale: float = 50.0
     precision: str = "global"
+    initializer: str = "flax"
 
     @nn.compact
     def __call__(self, state: jax.Array, action: jax.Array) -> jax.Array:
         twin = nn.vmap(Critic, variable_axes={"params": 0}, split_rngs={"params": True},
                        in_axes=None, out_axes=0, axis_size=2)
         return twin(self.hidden_sizes, self.activation, self.output, self.output_scale,
-                    self.precision)(state, action)
+                    self.precision, self.initializer)(state, action)
+
+    def saturated(self, q: jax.Array) -> jax.Array:
+        """1.0 where a `tanh` head's pre-activation x = atanh(q / scale) is beyond
+        +-SATURATION_PREACTIVATION (computed from q: tanh is monotonic), else 0.0; its gradient
+        there is below 1 - tanh(3)^2 = 0.01 of the slope at 0. Zeros for a linear head."""
+        if self.output != "tanh":
+            return jnp.zeros_like(q)
+        limit = self.output_scale * jnp.tanh(SATURATION_PREACTIVATION)
+        return (jnp.abs(q) > limit).astype(jnp.float32)

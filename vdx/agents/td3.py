@@ -61,6 +61,7 @@ class ActorCritic:
     target_noise_clip: float = 0.5
     normalize: Callable[[jax.Array, jax.Array], tuple[jax.Array, jax.Array]] | None = None
     eval_target_policy: bool = False
+    target_clip: tuple[float, ...] = ()  # () or (low, high): y clipped (OpenAI baselines' HER)
 
     def state(self, obs: jax.Array, goal: jax.Array) -> jax.Array:
         """The networks' input: concat(goal, obs), both normalised first if configured."""
@@ -103,15 +104,16 @@ def make_actor_critic(config: ml_collections.ConfigDict, env: envs.Env,
         normalize = slide_normalize
     return ActorCritic(
         actor=networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation,
-                             precision=c.actor_precision),
+                             precision=c.actor_precision, initializer=c.network_init),
         critic=networks.TwinCritic(tuple(c.critic_hidden), c.activation,
                                    c.critic_output or default_critic_output, c.critic_output_scale,
-                                   precision=c.critic_precision),
+                                   precision=c.critic_precision, initializer=c.network_init),
         actor_optimizer=optim.make_optimizer(c.optimizer, c.actor_lr),
         critic_optimizer=optim.make_optimizer(c.optimizer, c.critic_lr),
         gamma=c.gamma, tau=c.tau, policy_delay=c.policy_delay, target_delay=c.target_delay,
         target_noise=c.target_noise, target_noise_clip=c.target_noise_clip, normalize=normalize,
-        eval_target_policy=c.eval_policy == "target")
+        eval_target_policy=c.eval_policy == "target",
+        target_clip=tuple(float(v) for v in c.critic_target_clip))
 
 
 def init(ac: ActorCritic, key: jax.Array, state_size: int, action_size: int,
@@ -149,11 +151,23 @@ def bootstrap_value(ac: ActorCritic, params: ActorCriticState, next_state: jax.A
 
 
 def critic_loss(ac: ActorCritic, critic_params, state: jax.Array, action: jax.Array,
-                target: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """sum_i mean (Q_i(s, a) - y)^2 with y held fixed; also returns the mean of Q_1."""
+                target: jax.Array) -> tuple[jax.Array, dict]:
+    """sum_i mean (Q_i(s, a) - y)^2 with y held fixed; also returns Q_1's batch mean and max and
+    the fraction of both heads' Q values that are saturated (`TwinCritic.saturated`: a tanh
+    head with no slope left, the collapse of issue 23; 0 for a linear head)."""
     q = ac.q_values(critic_params, state, action)
     loss = jnp.sum(jnp.mean((q - jax.lax.stop_gradient(target)) ** 2, axis=-1))
-    return loss, jnp.mean(q[0])
+    return loss, {"q_mean": jnp.mean(q[0]), "q_max": jnp.max(q[0]),
+                  "critic_saturation": jnp.mean(ac.critic.saturated(q))}
+
+
+def clip_target(ac: ActorCritic, target: jax.Array) -> jax.Array:
+    """y clipped to `ac.target_clip` = (low, high), unchanged for (): OpenAI baselines' HER clips
+    to (-1/(1-gamma), 0), the returns that rewards in [-1, 0] allow, so that a tanh head is never
+    asked for Q = -1/(1-gamma) = -50 at gamma 0.98, where its pre-activation would be infinite."""
+    if not ac.target_clip:
+        return target
+    return jnp.clip(target, *ac.target_clip)
 
 
 def actor_loss(ac: ActorCritic, actor_params, critic_params, state: jax.Array) -> jax.Array:
@@ -176,7 +190,7 @@ def update(ac: ActorCritic, params: ActorCriticState, state: jax.Array, action: 
     actor_state = state if actor_state is None else actor_state
     same_schedule = ac.policy_delay == ac.target_delay
     with jax.named_scope("critic_step"):
-        critic, critic_opt, loss, q_mean = optim.gradient_step(
+        critic, critic_opt, loss, q_stats = optim.gradient_step(
             lambda c: critic_loss(ac, c, state, action, target), params.critic,
             params.critic_opt, ac.critic_optimizer)
     params = params.replace(critic=critic, critic_opt=critic_opt)
@@ -205,16 +219,17 @@ def update(ac: ActorCritic, params: ActorCriticState, state: jax.Array, action: 
     # still burning in (the critic keeps learning then).
     params = params.replace(target_critic=jax.lax.cond(
         delayed, lambda t: polyak(t, params.critic, ac.tau), lambda t: t, params.target_critic))
-    metrics = {"critic_loss": loss, "q_mean": q_mean, "actor_loss": a_loss,
+    metrics = {"critic_loss": loss, **q_stats, "actor_loss": a_loss,
                "actor_updated": do_actor.astype(jnp.float32)}
     return params, metrics
 
 
 # ------------------------------------------------------------------ the learner
 def summarize(metrics) -> dict:
-    """Means over the updates of a train step; `actor_loss` over the updates that stepped it."""
+    """Means over the updates of a train step; `actor_loss` over the updates that stepped it;
+    `q_max` the max."""
     n_actor = jnp.maximum(jnp.sum(metrics["actor_updated"]), 1.0)
-    mean = {k: jnp.mean(v) for k, v in metrics.items()}
+    mean = {k: jnp.max(v) if k == "q_max" else jnp.mean(v) for k, v in metrics.items()}
     mean["actor_loss"] = jnp.sum(metrics["actor_loss"]) / n_actor
     return mean
 
@@ -246,6 +261,7 @@ def learn(ac: ActorCritic, params: ActorCriticState, batch: Transition, goal: ja
     with jax.named_scope("td_target"):
         bootstrap, next_action = bootstrap_value(ac, params, s2, batch.terminated, key)
         target, metrics = target_fn(bootstrap, s2, next_action)
+        target = clip_target(ac, target)
     actor_state = None if actor_goal is None else ac.state(batch.obs, actor_goal)
     params, ac_metrics = update(ac, params, s, batch.action, target, update_index,
                                 update_index >= actor_burnin, actor_state)
