@@ -6,7 +6,8 @@
 # (OUT_DIR/TASK_nonexploitable.npz, the files the VDI configs name).
 #
 #   bash benchmarks/train_experts.sh OUT_DIR [TASK:SECONDS:SEEDS ...]
-#       default tasks: halfcheetah:420:3 humanoid:480:3
+#       default tasks: halfcheetah:420:3 humanoid:480:3; TASK humanoid_ppo (or halfcheetah_ppo)
+#       trains with brax's PPO instead (vdx/brax_ppo.py; SEEDS ignored, PPO_ARGS passed on)
 #   env: WORK (default /root/vdx-experts; runs resume from WORK/TASK when called again on the
 #        same machine), EPISODES (recorded per task, default 20), VARIANT (":smoke" for a CPU
 #        check of this script), EXTRA (more --config overrides for every run)
@@ -21,6 +22,7 @@ WORK=${WORK:-/root/vdx-experts}
 EPISODES=${EPISODES:-20}
 VARIANT=${VARIANT:-}
 EXTRA=${EXTRA:-}
+PPO_ARGS=${PPO_ARGS:-}
 export PYTHONUNBUFFERED=1 JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$WORK/jax-cache}
 # two processes share the card: each takes what it needs, not 75% of it up front
@@ -33,10 +35,19 @@ git rev-parse --short HEAD 2>/dev/null | tee "$out/commit.txt"
 # the variant VDI imitates, re-derived from the recording's qpos/qvel (only it comes back: a
 # Humanoid recording in the full 348-D observation is too large for OUT)
 declare -A NONEXPLOITABLE=([halfcheetah]=HalfCheetah-NonExploitable [humanoid]=Humanoid-NonExploitable)
+declare -A ENV_NAME=([halfcheetah]=HalfCheetah [humanoid]=Humanoid)
 
 expert() {  # TASK SECONDS SEEDS: train, then record the best seed
   local task=$1 secs=$2 seeds=$3 run="$WORK/$1" log="$WORK/$1.log" status best
   echo "=== $(date -u +%FT%TZ) train $task for ${secs}s, $seeds seeds" >> "$log"
+  if [ "${task%_ppo}" != "$task" ]; then  # brax PPO (vdx/brax_ppo.py): one policy, own budget
+    # shellcheck disable=SC2086
+    timeout -s INT -k 60 $((secs + 120)) python3 -m vdx.brax_ppo train --env "${ENV_NAME[${task%_ppo}]}" \
+      --out "$run" --seconds "$secs" $PPO_ARGS >> "$log" 2>&1
+    status=$?
+    echo "=== $(date -u +%FT%TZ) train $task exit $status" >> "$log"
+    [ -f "$run/brax_ppo.json" ] && cp "$run/brax_ppo.json" "$out/${task}_expert_run.json"
+  else
   # shellcheck disable=SC2086
   timeout -s INT -k 60 "$secs" python3 -m vdx.run --config "experiments/${task}_expert.py$VARIANT" \
     --workdir "$run" --config.num_seeds="$seeds" --config.checkpoint_minutes=1.5 $EXTRA \
@@ -44,7 +55,14 @@ expert() {  # TASK SECONDS SEEDS: train, then record the best seed
   status=$?
   echo "=== $(date -u +%FT%TZ) train $task exit $status" >> "$log"
   [ -f "$run/metrics.jsonl" ] && cp "$run/metrics.jsonl" "$out/${task}_expert_metrics.jsonl"
-  if [ -d "$run/checkpoints" ]; then
+  fi
+  if [ -d "$run/checkpoints" ] && [ "${task%_ppo}" != "$task" ]; then
+    python3 -m vdx.demos record --expert "$run" --episodes "$EPISODES" \
+      --out "$WORK/${task}_expert_demos.npz" --force >> "$log" 2>&1 &&
+      python3 -m vdx.demos reobserve "$WORK/${task}_expert_demos.npz" --env "${NONEXPLOITABLE[${task%_ppo}]}" \
+        --out "$out/${task}_nonexploitable.npz" --force >> "$log" 2>&1 &&
+      python3 -m vdx.demos info "$out/${task}_nonexploitable.npz" --trajectories >> "$log" 2>&1
+  elif [ -d "$run/checkpoints" ]; then
     best=$(python3 -c "
 import json, sys
 rows = [json.loads(l) for l in open('$run/metrics.jsonl')]

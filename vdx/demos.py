@@ -1,6 +1,7 @@
 """Demonstrations: record them from a policy, store, validate, describe and select them.
 
     python -m vdx.demos record --expert RUN_DIR --episodes N --out FILE.npz [--seed S]
+                               (RUN_DIR: a vdx.run workdir or a vdx.brax_ppo run)
                                [--seed-index I] [--max-steps T] [--chunk-size K]
                                [--min-return R] [--force]
     python -m vdx.demos info FILE.npz [--trajectories] [--check-env]
@@ -806,7 +807,8 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     rec = sub.add_parser("record", help="roll out a trained run's deterministic policy")
     rec.add_argument("--expert", required=True, metavar="RUN_DIR",
-                     help="workdir of a vdx.run training run (its latest checkpoint)")
+                     help="workdir of a vdx.run training run or a vdx.brax_ppo run (its "
+                          "latest checkpoint)")
     rec.add_argument("--episodes", required=True, type=int, metavar="N")
     rec.add_argument("--out", required=True, metavar="FILE", help="output .npz")
     rec.add_argument("--seed", type=int, default=0, help="PRNG seed of the episodes' resets")
@@ -871,25 +873,37 @@ def _record_command(args, log) -> str:
             raise DemoError(f"--{name.replace('_', '-')}={value} is invalid; accepted: an "
                             f"integer >= 1")
     _check_out(args.out, args.force)
+    accepted = ("accepted: the workdir of a `python -m vdx.run` training run or of a "
+                "`python -m vdx.brax_ppo train` run")
     if not os.path.isdir(args.expert):
-        raise DemoError(f"--expert {args.expert}: no such directory; accepted: the workdir of a "
-                        f"`python -m vdx.run` training run")
+        raise DemoError(f"--expert {args.expert}: no such directory; {accepted}")
+    from vdx import brax_ppo
     from vdx import logging as log_lib
-    if not os.path.isfile(os.path.join(args.expert, log_lib.CONFIG_FILE)):
+    is_brax = brax_ppo.is_run(args.expert)
+    if not is_brax and not os.path.isfile(os.path.join(args.expert, log_lib.CONFIG_FILE)):
         raise DemoError(f"--expert {args.expert}: not a run directory (no "
-                        f"{log_lib.CONFIG_FILE}); accepted: the workdir of a `python -m vdx.run` "
-                        f"training run")
+                        f"{log_lib.CONFIG_FILE} or {brax_ppo.RUN_FILE}); {accepted}")
     import jax
 
     t0 = time.time()
     log(f"vdx.demos: loading the policy of {args.expert}")
-    config, env, policy_fn = load_policy(args.expert, args.seed_index)
-    log(f"vdx.demos: {policy_fn.description}; env {config.env_name}")
+    if is_brax:
+        if args.seed_index != 0:
+            raise DemoError(f"--seed-index={args.seed_index} is invalid for the brax PPO run "
+                            f"{args.expert}; accepted: 0 (it has one policy)")
+        try:
+            env_name, env_kwargs, env, policy_fn = brax_ppo.load_policy(args.expert)
+        except ValueError as e:
+            raise DemoError(f"--expert {args.expert}: {_first_line(e)}") from None
+    else:
+        config, env, policy_fn = load_policy(args.expert, args.seed_index)
+        env_name, env_kwargs = config.env_name, dict(config.env_kwargs)
+    log(f"vdx.demos: {policy_fn.description}; env {env_name}")
     steps = args.max_steps or env.episode_length
     log(f"vdx.demos: recording {args.episodes} episodes of up to {steps} steps "
         f"(compiling first)")
     demos = record(env, policy_fn, args.episodes, jax.random.key(args.seed),
-                   env_name=config.env_name, env_kwargs=dict(config.env_kwargs),
+                   env_name=env_name, env_kwargs=env_kwargs,
                    source=f"{policy_fn.description}; reset seed {args.seed}",
                    max_steps=args.max_steps, chunk_size=args.chunk_size,
                    progress=lambda done, total: log(f"vdx.demos: {done}/{total} episodes "
