@@ -6,12 +6,13 @@
 # q_max) and its console log.
 #
 #   bash benchmarks/fetch_push_collapse.sh OUT_DIR SECONDS [VARIANT ...]
-#       default variants: her_preset her_lr2e-4 her_clip her_torch_init uvd_preset
+#       default variants: her_preset her_lr2e-4 her_clip her_clip49 her_torch_init uvd_preset
+#       (also her_linear_clip)
 #   env: WORK (default /root/vdx-collapse), SEEDS (8), STEPS (train steps, default 4000 =
 #        256k env steps per seed at 64 envs), VARIANT_ARG (":smoke" for a CPU check), EXTRA
 set -u
 out=${1:?OUT_DIR}; secs=${2:?SECONDS}; shift 2
-variants=("$@"); [ ${#variants[@]} -gt 0 ] || variants=(her_preset her_lr2e-4 her_clip her_torch_init uvd_preset)
+variants=("$@"); [ ${#variants[@]} -gt 0 ] || variants=(her_preset her_lr2e-4 her_clip her_clip49 her_torch_init uvd_preset)
 WORK=${WORK:-/root/vdx-collapse}
 SEEDS=${SEEDS:-8}
 STEPS=${STEPS:-4000}
@@ -27,6 +28,7 @@ overrides() {  # VARIANT -> config file and overrides
     her_lr2e-4) echo "experiments/fetch_push_her.py --config.actor_lr=2e-4 --config.critic_lr=2e-4" ;;  # paper Table 1
     her_clip) echo "experiments/fetch_push_her.py --config.critic_target_clip=(-50.0,0.0)" ;;       # OpenAI HER
     her_clip49) echo "experiments/fetch_push_her.py --config.critic_target_clip=(-49.0,0.0)" ;;    # inside tanh's range
+    her_linear_clip) echo "experiments/fetch_push_her.py --config.critic_output=linear --config.critic_target_clip=(-50.0,0.0)" ;;  # OpenAI HER's head
     her_torch_init) echo "experiments/fetch_push_her.py --config.network_init=torch" ;;           # the authors' torch init
     uvd_preset) echo "experiments/fetch_push_uvd.py" ;;
     *) echo "unknown variant $1" >&2; return 1 ;;

@@ -80,3 +80,55 @@ def test_invalid_network_init_is_refused_with_the_choices():
     c.network_init = "xavier"
     with pytest.raises(config_lib.ConfigError, match="network_init.*flax, torch"):
         config_lib.validate(c)
+
+
+# ---------------------------------------------------------------- the collapse mechanism
+# In float32, tanh(x) rounds to +-1 for |x| > ~8, and jax's tanh gradient (1 - tanh^2) is then
+# exactly 0: a `50 tanh` head regressed onto targets that reach -50 (the bootstrapped return
+# -1 + 0.98 (-50) = -50 of a never-rewarded goal, the fixed point of the sparse Fetch reward at
+# gamma 0.98) is driven there and receives no gradient again, whatever its later targets.
+
+
+def test_tanh_gradient_is_exactly_zero_once_the_head_rounds_to_its_asymptote():
+    grad = jax.vmap(jax.grad(lambda x: 50.0 * jnp.tanh(x)))
+    g = grad(jnp.array([-3.0, -6.0, -8.0, -9.0, -20.0]))
+    assert float(g[0]) > 0.4 and float(g[1]) > 0
+    np.testing.assert_array_equal(g[2:], 0.0)
+
+
+def _bellman_regression(target_clip, updates=3000, seed=0):
+    """A twin tanh-50 critic trained with the Fetch preset's optimiser (torch RMSprop, 8e-4) for
+    `updates` on the bootstrapped target of never-rewarded transitions, y = -1 + 0.98 min Q(s')
+    (hard target: the critic itself, held fixed in each step); returns the saturated fraction
+    of its Q values and its gradient norm for the target of a now-reached goal, 0 + 0.98 Q(s')."""
+    ac = _ac(target_clip=target_clip, hidden=(32, 32))
+    opt = optim.make_optimizer("rmsprop_torch", 8e-4)
+    key = jax.random.key(seed)
+    s, s2 = jax.random.normal(key, (2, 256, 4))
+    a = jnp.zeros((256, 1))
+    critic = ac.critic.init(jax.random.key(seed + 1), s, a)["params"]
+
+    def target(params, reward):
+        return td3.clip_target(ac, reward + 0.98 * jnp.min(ac.q_values(params, s2, a), axis=0))
+
+    def step(c, _):
+        params, o = c
+        y = jax.lax.stop_gradient(target(params, -1.0))
+        params, o, _, _ = optim.gradient_step(lambda p: td3.critic_loss(ac, p, s, a, y), params,
+                                              o, opt)
+        return (params, o), None
+
+    critic, _ = jax.jit(lambda c: jax.lax.scan(step, c, None, length=updates)[0])(
+        (critic, opt.init(critic)))
+    saturated = float(jnp.mean(ac.critic.saturated(ac.q_values(critic, s, a))))
+    y_reached = target(critic, 0.0)
+    grads = jax.grad(lambda p: td3.critic_loss(ac, p, s, a, y_reached)[0])(critic)
+    return saturated, float(jnp.sqrt(sum(jnp.sum(g ** 2) for g in jax.tree.leaves(grads))))
+
+
+def test_unclipped_bootstrapped_target_drives_the_tanh_head_into_saturation():
+    saturated, grad_norm = _bellman_regression(())
+    clipped_saturated, clipped_grad_norm = _bellman_regression((-49.0, 0.0))
+    assert saturated == 1.0 and clipped_saturated == 0.0
+    # what is left of the gradient towards a reached goal's value: a thousandth or less
+    assert grad_norm < 1e-3 * clipped_grad_norm
