@@ -152,13 +152,15 @@ def bootstrap_value(ac: ActorCritic, params: ActorCriticState, next_state: jax.A
 
 def critic_loss(ac: ActorCritic, critic_params, state: jax.Array, action: jax.Array,
                 target: jax.Array) -> tuple[jax.Array, dict]:
-    """sum_i mean (Q_i(s, a) - y)^2 with y held fixed; also returns Q_1's batch mean and max and
-    the fraction of both heads' Q values that are saturated (`TwinCritic.saturated`: a tanh
-    head with no slope left, the collapse of issue 23; 0 for a linear head)."""
+    """sum_i mean (Q_i(s, a) - y)^2 with y held fixed; also returns Q_1's batch mean and max and,
+    for tanh heads, the fraction of both heads' Q values that are saturated
+    (`TwinCritic.saturated`: no slope left, the collapse of issue 23)."""
     q = ac.q_values(critic_params, state, action)
     loss = jnp.sum(jnp.mean((q - jax.lax.stop_gradient(target)) ** 2, axis=-1))
-    return loss, {"q_mean": jnp.mean(q[0]), "q_max": jnp.max(q[0]),
-                  "critic_saturation": jnp.mean(ac.critic.saturated(q))}
+    stats = {"q_mean": jnp.mean(q[0]), "q_max": jnp.max(q[0])}
+    if ac.critic.output == "tanh":
+        stats["critic_saturation"] = jnp.mean(ac.critic.saturated(q))
+    return loss, stats
 
 
 def clip_target(ac: ActorCritic, target: jax.Array) -> jax.Array:
