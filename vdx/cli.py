@@ -445,10 +445,9 @@ def main(argv: list[str] | None = None, *, progress: bool | None = None) -> int:
     """The command line (without the program name); returns the exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if any(a in ("-h", "--help", "--helpfull") for a in argv):
-        print(USAGE)
-        return loop.EXIT_OK
+        return _to_a_pipe(lambda: print(USAGE) or loop.EXIT_OK)
     if "--list" in argv:
-        return list_configs()
+        return _to_a_pipe(list_configs)
     dry_run = "--dry-run" in argv
     if "--distributed" in argv:  # before anything starts JAX's backend
         from vdx import sharding
@@ -462,6 +461,19 @@ def main(argv: list[str] | None = None, *, progress: bool | None = None) -> int:
     except checks.RunError as e:
         print(f"vdx.run: error: {e}", file=sys.stderr, flush=True)
         return loop.EXIT_USAGE
+
+
+def _to_a_pipe(print_all) -> int:
+    """`print_all()`'s status; 0 without a traceback when the reader of stdout stops early
+    (`python -m vdx.run --list | head -3`): the rest of the text is not wanted."""
+    try:
+        status = print_all()
+        sys.stdout.flush()
+        return status
+    except BrokenPipeError:
+        # stdout is gone; the interpreter's final flush must not raise again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return loop.EXIT_OK
 
 
 def list_configs() -> int:
