@@ -4,10 +4,12 @@ it is doing, and the listing survives a reader that stops early."""
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
+import time
 
-from conftest import REPO, cli_env
+from conftest import REPO, cli_env, tiny_config
 
 
 def test_list_into_head_exits_0_without_a_traceback():
@@ -17,3 +19,129 @@ def test_list_into_head_exits_0_without_a_traceback():
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == ""
     assert len(proc.stdout.splitlines()) == 3
+
+
+def _cli_without_cache() -> dict:
+    """A CLI subprocess's environment that compiles for real (no persistent cache), so that a
+    compile lasts long enough to be interrupted."""
+    env = cli_env()
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
+    return env
+
+
+def test_ctrl_c_during_the_first_compile_is_one_line_and_130(tmp_path):
+    """SIGINT during the first compile (pointmass_vdi's state normalisation rollouts, before the
+    training loop): status 130 and exactly one line on stderr (it was a 52-line compiler
+    traceback and a Segmentation fault), naming the phase and that a re-run starts over; the
+    workdir's lock is released."""
+    workdir = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "vdx.run", "--config", "pointmass_vdi:smoke",
+                             "--workdir", str(workdir)], cwd=REPO, env=_cli_without_cache(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        seen = []
+        for line in proc.stdout:
+            seen.append(line)
+            if line.startswith("... "):  # the first phase
+                break
+        assert seen and "fitting the state normalisation" in seen[-1], "".join(seen)
+        time.sleep(1.0)  # inside its compile
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("vdx.run: interrupted while loading the demonstrations "), lines
+    assert lines[0].endswith(f"at step 0; no checkpoint was written yet; re-run the same "
+                             f"command with --workdir {workdir} to start over from step 0")
+    assert (workdir / "vdx.lock").read_text() == ""  # released
+
+
+def _refused(argv, capsys) -> tuple[str, str]:
+    """(stdout, the one error line) of a command the runner refuses."""
+    from vdx import cli, loop
+    assert cli.main(argv, progress=False) == loop.EXIT_USAGE
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("vdx.run: error: "), err
+    return out, lines[0]
+
+
+def test_cheap_checks_come_before_every_slow_phase(tmp_path, capsys):
+    """A bad --workdir, a missing demonstration file and a bad config value are refused before
+    any phase line (`... `): nothing slow ran, and nothing is left behind."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    out, line = _refused(["--config", "pointmass_vdi:smoke", "--workdir", str(blocker / "run")],
+                         capsys)
+    assert "cannot be created" in line and "... " not in out, out
+    out, line = _refused(["--config", "pointmass_vdi:smoke", "--workdir", str(tmp_path / "r"),
+                          f"--config.demos.path={tmp_path / 'none.npz'}"], capsys)
+    assert "config.demos.path=" in line and "... " not in out and "workdir" not in out, out
+    assert not (tmp_path / "r").exists()
+    out, line = _refused(["--config", "pointmass_vdi:smoke", "--workdir", str(tmp_path / "r"),
+                          "--config.critic_lr=-1"], capsys)
+    assert "config.critic_lr" in line and out == "", out
+    # a check that needs the learner (its shapes) removes the workdir it created
+    out, line = _refused(["--config", "pointmass_vdi:smoke", "--workdir", str(tmp_path / "r"),
+                          "--config.replay_size=100000000000"], capsys)
+    assert "config.replay_size" in line and not (tmp_path / "r").exists()
+
+
+def test_phase_lines_in_order(tmp_path, capsys):
+    """Each slow phase says what it is doing, after the header and the workdir, in the order
+    they run: the learner's demonstrations and normalisation, the train state, the evaluation's
+    compile and first run, the train step's compile."""
+    from vdx import cli, loop
+    workdir = tmp_path / "run"
+    argv = ["--config", "pointmass_vdi:smoke", "--workdir", str(workdir),
+            "--config.num_train_steps=100"]
+    assert cli.main(argv, progress=False) == loop.EXIT_OK
+    lines = capsys.readouterr().out.splitlines()
+    starts = ["vdx.run: pointmass_vdi | env PointMass | learner vdi", "overrides: ",
+              "workdir: ", "... loading the demonstrations demos/pointmass_path.npz, fitting the "
+              "state normalisation on them and 2 episodes of fresh policies (compiles the env)",
+              "memory: ", "... initialising the train state of 1 seed(s)",
+              "... compiling the evaluation (4 episodes per seed)",
+              "... running the first evaluation", "step 0 ",
+              "... compiling the train step (a chunk of 100 train steps)", "step 100 ",
+              "vdx.run: finished: "]
+    assert len(lines) == len(starts), lines
+    for line, start in zip(lines, starts):
+        assert line.startswith(start), (line, start)
+    # the same command again: resumes from the final checkpoint, compiles nothing it does not run
+    assert cli.main(argv, progress=False) == loop.EXIT_OK
+    again = capsys.readouterr().out
+    assert "resuming from the checkpoint of step 100" in again and "... compiling" not in again
+
+
+def test_rerun_after_an_interrupt_without_checkpoint_says_it_starts_over(tmp_path, capsys,
+                                                                          monkeypatch):
+    """A run interrupted before its first checkpoint, then the same command: it says it starts
+    over from step 0 and drops the earlier attempt's lines (not "written after the checkpoint")."""
+    from vdx import cli, logging as log_lib, loop, train
+    config = tmp_path / "tiny.py"
+    config.write_text(tiny_config(seeds=1, steps=50))
+    argv = ["--config", str(config), "--workdir", str(tmp_path / "run"),
+            "--config.checkpoint_every=50"]
+
+    def interrupted(self, num_steps, **kwargs):
+        def chunk(state):
+            raise KeyboardInterrupt
+        return chunk
+
+    monkeypatch.setattr(train.Trainer, "sweep_chunk", interrupted)
+    assert cli.main(argv, progress=False) == loop.EXIT_INTERRUPTED
+    monkeypatch.undo()
+    err = capsys.readouterr().err
+    assert "no checkpoint was written yet; re-run the same command with --workdir " in err
+    assert err.strip().endswith("to start over from step 0"), err
+    assert len(log_lib.read_metrics(str(tmp_path / "run"))) == 1  # step 0's evaluation
+    assert cli.main(argv, progress=False) == loop.EXIT_OK
+    out = capsys.readouterr().out
+    assert "no checkpoint in the workdir yet: starting over from step 0" in out
+    assert "dropped 1 line(s) of metrics.jsonl of the attempt that wrote no checkpoint" in out
+    assert [r["step"] for r in log_lib.read_metrics(str(tmp_path / "run"))] == [0, 25, 50]

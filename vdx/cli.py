@@ -40,7 +40,10 @@
   killed process is taken over. Checkpoints are verified against their checksums on restore; a
   damaged one is moved aside with a warning and the previous one restored.
 
-Before anything compiles, the config is validated (`vdx.config.validate`: every range,
+The cheap checks come first, then each phase that may take a while prints a `... ` line (the
+imitation learners' state normalisation, the train state, the compiles, the first evaluation);
+a Ctrl-C in a phase is one line and status 130 at once (vdx/interrupt.py). Before anything
+compiles, the config is validated (`vdx.config.validate`: every range,
 including each `sweep` value against the field it sweeps, no nan; the env name and settings,
 the matmul precision, the devices) and the device memory of the seed-stacked TrainState (replay
 buffers x seeds, per device of the sweep) is computed exactly with `jax.eval_shape` and compared

@@ -297,8 +297,10 @@ class RunLog:
         self.workdir = workdir
         self.path = os.path.join(workdir, METRICS_FILE)
         dropped = truncate_lines(self.path, resume_lines)
-        if dropped:
-            console(f"dropped {dropped} line(s) of {METRICS_FILE} written after the checkpoint")
+        if dropped:  # resume_lines 0: no checkpoint (every checkpoint follows a logged line)
+            console(f"dropped {dropped} line(s) of {METRICS_FILE} "
+                    + ("written after the checkpoint" if resume_lines
+                       else "of the attempt that wrote no checkpoint"))
         self.lines = count_lines(self.path)
         self._file = open(self.path, "a")
         self._tb = None

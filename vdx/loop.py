@@ -3,10 +3,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
-import signal
 import sys
 import time
 
@@ -18,7 +18,9 @@ import numpy as np
 from vdx import checkpoint as ckpt_lib
 from vdx import checks
 from vdx import config as config_lib
+from vdx import agents
 from vdx import console as console_lib
+from vdx import interrupt
 from vdx import logging as log_lib
 from vdx import precision
 from vdx import sharding
@@ -73,11 +75,18 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
         dry_run: bool = False, command: list[str] | None = None) -> int:
     """Trains (or resumes) the run of `config` in `workdir`; returns the exit status.
     `overrides`: the fields the command line changed (printed at start, recorded on resume);
-    `dry_run`: print the config, the overrides and the memory estimate, train nothing."""
+    `dry_run`: print the config, the overrides and the memory estimate, train nothing.
+
+    The order: the cheap checks (config values, devices, matmul precision, the workdir: created,
+    locked, writable, its config.json compatible) and the header, then each expensive phase
+    (the env, the learner: its demonstrations first, then its state normalisation's rollouts;
+    the train state, the compiles, the first evaluation) announced by a line (`phase`), with
+    the disk and memory checks as soon as the state's shapes are known. A Ctrl-C in a phase is
+    one line and status 130 at once (vdx/interrupt.py)."""
     out = console or console_lib.Console(progress)
     t_session = time.time()
 
-    # ---- everything that can fail without compiling
+    # ---- the cheap checks, before anything slow
     try:
         config_lib.validate(config)
     except config_lib.ConfigError as e:
@@ -86,10 +95,11 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
         layout = sharding.select(config)
     except config_lib.ConfigError as e:
         raise checks.RunError(str(e)) from None
-    if not sharding.is_primary():  # process 0 prints and writes the logs (vdx/sharding.py)
+    primary = sharding.is_primary()  # process 0 prints and writes the logs (vdx/sharding.py)
+    if not primary:
         out = console_lib.Console(progress=False, quiet=True)
-    env = checks.make_env(config)
     checks.set_matmul_precision(config.matmul_precision)
+    agents.check_files(config)  # e.g. the demonstration file
     config_path = os.path.join(workdir, log_lib.CONFIG_FILE)
     if os.path.isfile(config_path):
         try:
@@ -97,41 +107,93 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
                                       where=f"workdir {workdir}")
         except ckpt_lib.CheckpointMismatch as e:
             raise checks.RunError(str(e)) from None
-    trainer = train.make_train(config, env)
-    num_seeds = config.num_seeds
-    abstract = sharding.abstract_state(trainer, layout)  # the padded seed axis, sharded
-    device = next(d for d in layout.mesh.devices.flat if d.process_index == jax.process_index())
-    memory_line = checks.check_memory(abstract, config, device, layout)
-    header = [
-        f"vdx.run: {config.get('name') or '(unnamed)'} | env {config.env_name} | learner "
-        f"{config.learner} | {num_seeds} seed(s) | {layout.describe()} "
-        f"| matmul precision {jax.config.jax_default_matmul_precision}"
-        f"{precision.header(config)}",
-        "overrides: " + (", ".join(f"{k}={v!r}" for k, v in overrides.items())
-                         if overrides else "none (the config file's values)")]
+    out.info(f"vdx.run: {config.get('name') or '(unnamed)'} | env {config.env_name} | learner "
+             f"{config.learner} | {config.num_seeds} seed(s) | {layout.describe()} "
+             f"| matmul precision {jax.config.jax_default_matmul_precision}"
+             f"{precision.header(config)}")
+    out.info("overrides: " + (", ".join(f"{k}={v!r}" for k, v in overrides.items())
+                              if overrides else "none (the config file's values)"))
+    # ---- workdir: writable and ours alone (its disk's room: once the state's size is known)
+    claim, had_config = None, os.path.isfile(config_path)
     if dry_run:
-        for line in header:
-            out.info(line)
-        for k, v in sorted(ckpt_lib.config_to_dict(config).items()):
-            out.info(f"  {k} = {json.dumps(v, sort_keys=True)}")
         out.info(f"workdir: {os.path.abspath(workdir)} (not created: --dry-run)")
-        out.info(memory_line)
-        out.info("vdx.run: dry run: nothing trained")
-        return EXIT_OK
+    elif primary:
+        claim = _claim_workdir(workdir, out)
+        if not had_config:  # at once: `--resume` finds the run (and its lock) while it compiles
+            try:
+                log_lib.write_config(workdir, config)
+                claim.wrote_config = True
+            except OSError as e:
+                claim.release()
+                claim.remove_if_unused()
+                raise checks.RunError(io_problem(workdir, e) + "; accepted: a directory this "
+                                      "user can write, on a disk with free space") from None
+    if not dry_run:
+        out.info(f"workdir: {os.path.abspath(workdir)} (resume: the same command with "
+                 f"{resume_hint(workdir)})")
+    where = {"step": lambda: 0, "saved": lambda: -1}  # what the interruption line reports
 
-    # ---- workdir: writable, ours alone, room for a checkpoint (all before anything compiles)
-    lock = _claim_workdir(workdir, config, abstract, out) if sharding.is_primary() else None
+    def interrupted(phase: str) -> str:  # process 0's line; the others exit silently
+        return interrupted_line(where["step"](), where["saved"](), None, workdir,
+                                phase) if primary else ""
+
+    guard = interrupt.Guard(interrupted)
+    if claim is not None:
+        guard.on_exit.append(claim.release)
     try:
-        return _run_claimed(config, workdir, out, t_session, trainer, abstract, layout,
-                            header + [memory_line], overrides or {}, command)
+        with guard:
+            return _run_claimed(config, workdir, out, t_session, layout, overrides or {},
+                                command, dry_run, guard, where, had_config)
+    except checks.RunError:
+        if claim is not None:
+            claim.release()
+            claim.remove_if_unused()
+            claim = None
+        raise
     finally:
-        if lock is not None:
-            lock.release()
+        if claim is not None:
+            claim.release()
 
 
-def _claim_workdir(workdir: str, config, abstract, out) -> log_lib.WorkdirLock:
-    """Creates and locks the workdir; RunError (one line) when it cannot be written, another
-    process runs in it, or its disk cannot hold a checkpoint."""
+class _Claim:
+    """The workdir's lock, and whether this run created the directory (an error before
+    anything is written removes it again, so a refused command leaves nothing behind)."""
+
+    def __init__(self, workdir: str, lock: log_lib.WorkdirLock, created: bool):
+        self.workdir, self.lock, self.created = workdir, lock, created
+        self.wrote_config = False
+
+    def release(self) -> None:
+        self.lock.release()
+
+    def remove_if_unused(self) -> None:
+        names = [log_lib.CONFIG_FILE] if self.wrote_config else []
+        for name in names + ([log_lib.LOCK_FILE] if self.created else []):
+            try:
+                os.remove(os.path.join(self.workdir, name))
+            except OSError:
+                pass
+        if not self.created:
+            return
+        try:
+            os.rmdir(self.workdir)  # only when nothing else was written
+        except OSError:
+            pass
+
+
+@contextlib.contextmanager
+def phase(guard: interrupt.Guard, out, text: str):
+    """A phase that may take a while: says what it is doing (`... text`) and, until it ends, a
+    Ctrl-C is the one line naming it (`Guard.native`)."""
+    with guard.native(text):
+        out.info(f"... {text}")
+        yield
+
+
+def _claim_workdir(workdir: str, out) -> _Claim:
+    """Creates and locks the workdir; RunError (one line) when it cannot be written or another
+    process runs in it."""
+    created = not os.path.exists(workdir)
     try:
         os.makedirs(workdir, exist_ok=True)
         lock = log_lib.WorkdirLock(workdir)
@@ -141,16 +203,25 @@ def _claim_workdir(workdir: str, config, abstract, out) -> log_lib.WorkdirLock:
     except OSError as e:
         raise checks.RunError(io_problem(workdir, e) + "; accepted: a directory this user can "
                               "write, on a disk with free space (--workdir DIR)") from None
-    try:
-        if stale:
-            out.warn(f"taking over the lock of process {stale.get('pid')} on "
-                     f"{stale.get('host')} (started {stale.get('started')}), which ended "
-                     f"without releasing it")
-        checks.check_disk(workdir, abstract, config, warn=out.warn)
-    except BaseException:
-        lock.release()
-        raise
-    return lock
+    if stale:
+        out.warn(f"taking over the lock of process {stale.get('pid')} on "
+                 f"{stale.get('host')} (started {stale.get('started')}), which ended "
+                 f"without releasing it")
+    return _Claim(workdir, lock, created)
+
+
+def interrupted_line(step: int, saved: int, failed, workdir: str, phase: str | None = None) -> str:
+    """The line of an interrupted run: where (the phase, the step), what is saved, and what the
+    same command does next (resume from the checkpoint, or start over without one)."""
+    what = f"interrupted while {phase} at step {step}" if phase else f"interrupted at step {step}"
+    if saved >= 0:
+        where, then = f"the latest checkpoint is step {saved}", "to resume"
+    else:
+        where, then = "no checkpoint was written yet", "to start over from step 0"
+    if failed is not None:
+        where = f"{failed}; {where}"
+    return (f"vdx.run: {what}; {where}; re-run the same command with {resume_hint(workdir)} "
+            f"{then}")
 
 
 def io_problem(workdir: str, error: OSError) -> str:
@@ -197,22 +268,35 @@ def resume_hint(workdir: str) -> str:
                                      if latest else "")
 
 
-def _run_claimed(config, workdir, out, t_session, trainer, abstract, layout, header, overrides,
-                 command) -> int:
+def _run_claimed(config, workdir, out, t_session, layout, overrides, command, dry_run, guard,
+                 where, had_config) -> int:
     num_seeds = config.num_seeds
     primary = sharding.is_primary()  # the others train their seeds and write checkpoint shards
-    for line in header[:-1]:
-        out.info(line)
-    out.info(f"workdir: {os.path.abspath(workdir)} (resume: the same command with "
-             f"{resume_hint(workdir)})")
-    out.info(header[-1])
+    env = checks.make_env(config)  # a second at most (MJX: the model is put on the device)
+    what = agents.setup_phase(config)
+    with (phase(guard, out, what) if what else guard.native("building the learner")):
+        trainer = train.make_train(config, env)  # the demonstrations are checked first
+    with guard.native("tracing the train state's shapes"):
+        abstract = sharding.abstract_state(trainer, layout)  # the padded seed axis, sharded
+    device = next(d for d in layout.mesh.devices.flat if d.process_index == jax.process_index())
+    memory_line = checks.check_memory(abstract, config, device, layout)
+    if dry_run:
+        for k, v in sorted(ckpt_lib.config_to_dict(config).items()):
+            out.info(f"  {k} = {json.dumps(v, sort_keys=True)}")
+        out.info(memory_line)
+        out.info("vdx.run: dry run: nothing trained")
+        return EXIT_OK
+    if primary:
+        checks.check_disk(workdir, abstract, config, warn=out.warn)
+    out.info(memory_line)
     groups = log_lib.sweep_groups(config)
     try:
         checkpointer = ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints"),
                                              keep=config.keep_checkpoints)
         try:
-            restored = checkpointer.restore_latest(abstract, config, log=out.warn,
-                                                   sharding=layout.sharding)
+            with guard.native("restoring the latest checkpoint"):
+                restored = checkpointer.restore_latest(abstract, config, log=out.warn,
+                                                       sharding=layout.sharding)
         except ckpt_lib.CheckpointMismatch as e:
             raise checks.RunError(str(e)) from None
         if restored is not None:
@@ -222,16 +306,15 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, layout, hea
             out.info(f"resuming from the checkpoint of step {step} ({lines} evaluations logged, "
                      f"{wall_before:.0f} s so far)")
         else:
+            if had_config:
+                out.info("no checkpoint in the workdir yet: starting over from step 0")
             # Sharded like a restored state, so both compile to the same program.
-            state = sharding.init_seeds(trainer, layout)
+            with phase(guard, out, f"initialising the train state of {num_seeds} seed(s)"):
+                state = sharding.init_seeds(trainer, layout)
             step, wall_before, lines = 0, 0.0, 0
-        if not primary:
-            pass  # config.json and resumes.jsonl are process 0's
-        elif os.path.isfile(os.path.join(workdir, log_lib.CONFIG_FILE)):
+        if primary and had_config:
             # the run keeps its own config.json; a resume is recorded beside it
             log_lib.record_resume(workdir, step, command, log_lib.read_config(workdir), config)
-        else:
-            log_lib.write_config(workdir, config)
         steps_to_env = config.num_envs * config.env_steps_per_train_step
         log = (log_lib.RunLog(workdir, config, resume_lines=lines,
                               resume_env_steps=step * steps_to_env, console=out.info)
@@ -257,12 +340,16 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, layout, hea
     compiled: dict = {}
     compile_seconds = [0.0]  # left out of ETA and steps/s
 
-    def evaluate(state, keys):
-        if "evaluate" not in compiled:
-            t0 = time.time()
+    def evaluate(state, keys) -> dict[str, np.ndarray]:
+        if "evaluate" in compiled:
+            return per_seed(sharding.gather(compiled["evaluate"](state, keys), layout))
+        t0 = time.time()
+        with phase(guard, out, f"compiling the evaluation ({config.eval_episodes} episodes "
+                               f"per seed)"):
             compiled["evaluate"] = evaluate_jit.lower(state, keys).compile()
-            compile_seconds[0] += time.time() - t0
-        return compiled["evaluate"](state, keys)
+        compile_seconds[0] += time.time() - t0
+        with phase(guard, out, "running the first evaluation"):
+            return per_seed(sharding.gather(compiled["evaluate"](state, keys), layout))
 
     total = config.num_train_steps
     last_checkpoint = step if restored is not None else -1  # the step of the last save begun
@@ -278,10 +365,12 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, layout, hea
         return wall_before + (time.time() - t_session)
 
     start_step = step
+    where["step"], where["saved"] = (lambda: step), latest_complete
+    guard.on_exit[:0] = [out.close_bar, lambda: _finish_saves(checkpointer)]
 
     def evaluation(train_means: dict, steps_per_second):
         keys = sharding.put(sharding.pad(eval_keys(config, step, num_seeds), layout), layout)
-        eval_metrics = per_seed(sharding.gather(evaluate(state, keys), layout))
+        eval_metrics = evaluate(state, keys)
         seed_metrics = {k: v for k, v in train_means.items() if k != "diverged"}
         seed_metrics.update(eval_metrics)
         rec = log_lib.record(step, step * steps_to_env, seed_metrics, status["diverged"],
@@ -295,9 +384,6 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, layout, hea
             out.info(line)
         return rec
 
-    previous_handler = None
-    if hasattr(signal, "SIGTERM") and _in_main_thread():
-        previous_handler = signal.signal(signal.SIGTERM, _raise_interrupt)
     out.start_bar(total, min(step, total))
     doing = "writing metrics.jsonl at step 0"
     t_loop = time.time()
@@ -311,7 +397,9 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, layout, hea
                 t0 = time.time()
                 fn = trainer.sweep_chunk(n, sharding=layout.sharding)
                 # compiled ahead of time, so that steps/s and the ETA leave compilation out
-                compiled[n] = fn.lower(state).compile() if hasattr(fn, "lower") else fn
+                with phase(guard, out, f"compiling the train step (a chunk of {n} train "
+                                       f"steps)"):
+                    compiled[n] = fn.lower(state).compile() if hasattr(fn, "lower") else fn
                 compile_seconds[0] += time.time() - t0
             t0 = time.time()
             state, metrics = compiled[n](state)
@@ -343,14 +431,9 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, layout, hea
         out.close_bar()
         log.close()
         failed = _finish_saves(checkpointer)  # the save in flight is completed, not abandoned
-        saved = latest_complete()
-        where = (f"the latest checkpoint is step {saved}" if saved >= 0
-                 else "no checkpoint was written yet")
-        if failed is not None:
-            where = f"{failed}; {where}"
         if primary:
-            print(f"vdx.run: interrupted at step {step}; {where}; re-run the same command with "
-                  f"{resume_hint(workdir)} to resume", file=sys.stderr, flush=True)
+            print(interrupted_line(step, latest_complete(), failed, workdir), file=sys.stderr,
+                  flush=True)
         return EXIT_INTERRUPTED
     except Exception as e:  # noqa: BLE001 - a full or unwritable disk mid-run: one line, exit 4
         problem = io_error(e)
@@ -370,9 +453,6 @@ def _run_claimed(config, workdir, out, t_session, trainer, abstract, layout, hea
         print(f"vdx.run: error: {disk_full_line(workdir, problem, doing, latest_complete(), log)}",
               file=sys.stderr, flush=True)
         return EXIT_IO
-    finally:
-        if previous_handler is not None:
-            signal.signal(signal.SIGTERM, previous_handler)
     out.close_bar()
     log.close()
     checkpointer.close()
@@ -449,12 +529,3 @@ def _finish_saves(checkpointer) -> ckpt_lib.SaveFailed | None:
     except Exception:  # noqa: BLE001 - the disk is still full
         pass
     return None
-
-
-def _in_main_thread() -> bool:
-    import threading
-    return threading.current_thread() is threading.main_thread()
-
-
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt

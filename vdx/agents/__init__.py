@@ -8,8 +8,31 @@ from vdx.agents import bc, gail, her, td3, uvd, vdi
 from vdx.agents.base import Learner, Sample, Transition
 
 LEARNERS = {"td3": td3, "her": her, "uvd": uvd, "vdi": vdi, "bc": bc, "gail": gail}
+# learners of demonstrations, whose states they normalise (vdx.agents.vdi.fit_state_space)
+IMITATION = ("vdi", "bc", "gail")
 
-__all__ = ["LEARNERS", "Learner", "Sample", "Transition", "make"]
+__all__ = ["IMITATION", "LEARNERS", "Learner", "Sample", "Transition", "check_files", "make",
+           "setup_phase"]
+
+
+def check_files(config) -> None:
+    """The learner's files that can be checked at once (an imitation learner's demonstration
+    file: `vdx.agents.vdi.demonstration_path`); a one-line RunError otherwise."""
+    if config.learner in IMITATION:
+        vdi.demonstration_path(config)
+
+
+def setup_phase(config) -> str | None:
+    """What making the learner of `config` does that takes a while (the runner's phase line),
+    None where it is quick: an imitation learner loads its demonstrations, then fits the state
+    normalisation on them and on `vdi.normalization_rollouts` episodes of fresh policies (the
+    env's first compile)."""
+    if config.learner not in IMITATION:
+        return None
+    rollouts = config.vdi.normalization_rollouts
+    return (f"loading the demonstrations {config.demos.path}, fitting the state normalisation"
+            + (f" on them and {rollouts} episodes of fresh policies (compiles the env)"
+               if rollouts else ""))
 
 
 def make(config, env) -> Learner:

@@ -99,13 +99,9 @@ def resolve_path(path: str) -> str:
     return in_repo if os.path.exists(in_repo) else path
 
 
-def load_demonstrations(config: ml_collections.ConfigDict, env: envs.Env,
-                        pairs: bool = False) -> Demonstrations:
-    """The selection `config.demos` of its file, in `env`'s observation space (vdx.demos
-    `load_states` / `select_pairs`); DemonstrationError (one line) for a missing file or a
-    selection that does not fit, raised before anything compiles."""
-    from vdx import demos as demos_lib
-
+def demonstration_path(config: ml_collections.ConfigDict) -> str:
+    """The file `config.demos.path` names (`resolve_path`); DemonstrationError (one line) when
+    it is empty or no such file. Cheap: the runner checks it before anything slow."""
     d = config.demos
     if not d.path:
         raise DemonstrationError(
@@ -115,6 +111,18 @@ def load_demonstrations(config: ml_collections.ConfigDict, env: envs.Env,
     if not os.path.isfile(path):
         raise DemonstrationError(f"config.demos.path={d.path!r}: no such demonstration file; "
                                  + RECORD_HINT.format(path=d.path))
+    return path
+
+
+def load_demonstrations(config: ml_collections.ConfigDict, env: envs.Env,
+                        pairs: bool = False) -> Demonstrations:
+    """The selection `config.demos` of its file, in `env`'s observation space (vdx.demos
+    `load_states` / `select_pairs`); DemonstrationError (one line) for a missing file or a
+    selection that does not fit, raised before anything compiles."""
+    from vdx import demos as demos_lib
+
+    d = config.demos
+    path = demonstration_path(config)
     trajectories = tuple(d.trajectories) or None
     try:
         raw = demos_lib.load(path, check_env=False)

@@ -1,0 +1,99 @@
+"""Ctrl-C (SIGINT) and SIGTERM of a run: one line and exit status 130, also while XLA compiles.
+
+Python raises a KeyboardInterrupt only between bytecodes of the main thread. During a compile
+that is when XLA's native code returns into JAX's compiler, and unwinding from there printed the
+compiler's traceback and could crash the interpreter at shutdown (Segmentation fault, status
+139). So a run's setup phases (env, learner and its state normalisation, program compiles, the
+first evaluation) are `Guard.native(phase)` blocks: there a watcher thread, woken by the signal
+itself (`signal.set_wakeup_fd`), runs the `on_exit` callbacks (the workdir lock, a save in
+flight), prints `message(phase)` and ends the process with `os._exit(130)` at once. Outside
+those blocks (the train chunks) the signal is a KeyboardInterrupt as usual, which the loop turns
+into its interrupted-at-step line."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+import threading
+
+EXIT_INTERRUPTED = 130
+SIGNALS = tuple(s for s in (getattr(signal, "SIGINT", None), getattr(signal, "SIGTERM", None))
+                if s is not None)
+
+
+class Guard:
+    """`with Guard(message) as guard:` around a run; `with guard.native(phase):` around each
+    phase that runs native code. Where signals cannot be handled (not the main thread), a guard
+    does nothing and the signals keep their handlers."""
+
+    def __init__(self, message):
+        self.message = message  # phase -> the line printed on stderr
+        self.on_exit: list = []  # callables run (in order, errors ignored) before exiting
+        self.phase: str | None = None
+        self._lock = threading.Lock()
+        self._saved = None
+
+    def __enter__(self) -> "Guard":
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        read, write = os.pipe()
+        os.set_blocking(write, False)
+        handlers = {s: signal.signal(s, self._handler) for s in SIGNALS}
+        self._saved = (handlers, signal.set_wakeup_fd(write), read, write)
+        threading.Thread(target=self._watch, args=(read,), daemon=True,
+                         name="vdx-interrupt").start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._saved is None:
+            return
+        handlers, wakeup, read, write = self._saved
+        self._saved = None
+        signal.set_wakeup_fd(wakeup)
+        for s, handler in handlers.items():
+            signal.signal(s, handler)
+        os.close(write)  # ends the watcher (its read returns b"")
+
+    @contextlib.contextmanager
+    def native(self, phase: str):
+        """Inside: a signal ends the process at once with `message(phase)` and status 130."""
+        before, self.phase = self.phase, phase
+        try:
+            yield
+        finally:
+            self.phase = before
+
+    def _handler(self, signum, frame):
+        if self.phase is not None:
+            self._exit(self.phase)  # the watcher may not have run yet
+        raise KeyboardInterrupt
+
+    def _watch(self, read: int) -> None:
+        try:
+            while True:
+                data = os.read(read, 64)
+                if not data:
+                    return
+                phase = self.phase
+                if phase is not None and any(b in SIGNALS for b in data):
+                    self._exit(phase)
+        finally:
+            os.close(read)
+
+    def _exit(self, phase: str) -> None:
+        with self._lock:  # one line, even when the handler and the watcher both get here
+            for callback in self.on_exit:
+                try:
+                    callback()
+                except Exception:  # noqa: BLE001 - exiting anyway
+                    pass
+            try:
+                sys.stdout.flush()
+            except Exception:  # noqa: BLE001
+                pass
+            line = self.message(phase)
+            if line:
+                os.write(2, (line + "\n").encode())
+            os._exit(EXIT_INTERRUPTED)
