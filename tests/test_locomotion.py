@@ -241,3 +241,30 @@ def test_bad_settings_fail_with_one_line():
         with pytest.raises(ValueError, match=field) as e:
             envs.make("Humanoid", **kwargs)
         assert "\n" not in str(e.value)
+
+
+def test_halfcheetah_loads_without_the_settotalmass_warning(tmp_path):
+    """The HalfCheetah model is gymnasium's with settotalmass="14" applied after loading: the
+    same model, bit for bit, and no MuJoCo deprecation warning (or blank lines) before a run's
+    one error line."""
+    import os
+
+    import mujoco
+    from conftest import run_cli
+    env = envs.make("HalfCheetah")
+    with open(os.path.join(os.path.dirname(envs.__file__), "assets",
+                           "locomotion_half_cheetah.xml")) as f:
+        source = f.read()
+    gymnasium_style = mujoco.MjModel.from_xml_string(
+        source.replace('inertiafromgeom="true"', 'inertiafromgeom="true" settotalmass="14"'))
+    for field in ("body_mass", "body_inertia", "body_subtreemass", "dof_invweight0",
+                  "body_invweight0", "actuator_acc0"):
+        np.testing.assert_array_equal(getattr(env.mj_model, field),
+                                      getattr(gymnasium_style, field), err_msg=field)
+    proc = run_cli("vdx.run", "--config", "halfcheetah_vdi:smoke", "--workdir",
+                   str(tmp_path / "run"), "--config.demos.variant=states+previous_action",
+                   timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.splitlines() == [proc.stderr.strip()], proc.stderr  # one line
+    assert proc.stderr.startswith("vdx.run: error: config.demos.variant=")
+    assert "settotalmass" not in proc.stdout + proc.stderr

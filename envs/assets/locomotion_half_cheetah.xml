@@ -34,9 +34,13 @@
         - fshin     hinge       torque (N m)
         - ffoot     hinge       torque (N m)
 
+
+    gymnasium's file sets the total mass with the compiler attribute settotalmass="14", which
+    MuJoCo now warns about on every load; vdx scales to it after loading (mj_setTotalmass, then
+    mj_setConst: the same model, bit for bit; envs/locomotion/base.py, HalfCheetah.total_mass).
 -->
 <mujoco model="cheetah">
-  <compiler angle="radian" coordinate="local" inertiafromgeom="true" settotalmass="14"/>
+  <compiler angle="radian" coordinate="local" inertiafromgeom="true"/>
   <default>
     <joint armature=".1" damping=".01" limited="true" solimplimit="0 .8 .03" solreflimit=".02 1" stiffness="8"/>
     <geom conaffinity="0" condim="3" contype="1" friction=".4 .1 .1" rgba="0.8 0.6 .4 1" solimp="0.0 0.8 0.01" solref="0.02 1"/>

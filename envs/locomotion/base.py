@@ -86,6 +86,7 @@ class LocomotionEnv(Env):
     episode_length = 1000
     # Set by subclasses.
     xml: str
+    total_mass: float | None = None  # the model's masses scaled to this total after loading
     frame_skip: int
     defaults: dict[str, Any]
     default_solver: tuple[int, int]  # Newton (iterations, line-search iterations)
@@ -139,6 +140,9 @@ class LocomotionEnv(Env):
         self._check_settings()
 
         mj_model = mujoco.MjModel.from_xml_path(os.path.join(ASSETS, self.xml))
+        if self.total_mass is not None:  # the deprecated compiler settotalmass, after loading
+            mujoco.mj_setTotalmass(mj_model, self.total_mass)
+            mujoco.mj_setConst(mj_model, mujoco.MjData(mj_model))
         if integrator is not None:
             mj_model.opt.integrator = _INTEGRATORS[integrator]
         self.integrator = {v: k for k, v in _INTEGRATORS.items()}[int(mj_model.opt.integrator)]
@@ -307,6 +311,7 @@ class HalfCheetah(LocomotionEnv):
     `observation="no_x_velocity"` drops qvel[0] (obs index 8, the root x-velocity the reward is
     computed from): the paper's HalfCheetah-NonExploitable (16-D)."""
     xml = "locomotion_half_cheetah.xml"
+    total_mass = 14.0  # gymnasium's settotalmass="14"
     frame_skip = 5
     defaults = dict(forward_reward_weight=1.0, ctrl_cost_weight=0.1, observation="gymnasium")
     default_solver = (4, 8)
