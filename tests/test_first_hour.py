@@ -112,6 +112,8 @@ def test_phase_lines_in_order(tmp_path, capsys):
     assert len(lines) == len(starts), lines
     for line, start in zip(lines, starts):
         assert line.startswith(start), (line, start)
+    # what imitation learned (PointMass's path has no reward: the distance to the demonstrations)
+    assert " demo_distance=" in lines[-1] and "return=" not in lines[-1], lines[-1]
     # the same command again: resumes from the final checkpoint, compiles nothing it does not run
     assert cli.main(argv, progress=False) == loop.EXIT_OK
     again = capsys.readouterr().out
@@ -145,3 +147,30 @@ def test_rerun_after_an_interrupt_without_checkpoint_says_it_starts_over(tmp_pat
     assert "no checkpoint in the workdir yet: starting over from step 0" in out
     assert "dropped 1 line(s) of metrics.jsonl of the attempt that wrote no checkpoint" in out
     assert [r["step"] for r in log_lib.read_metrics(str(tmp_path / "run"))] == [0, 25, 50]
+
+
+def test_imitation_summary_shows_what_was_learned():
+    """The headline (final summary, progress bar, grid lines) of an imitation record is the
+    return over the demonstrations' return where the env has a reward, else the distance to the
+    demonstrated states, never the return of an env without reward (0)."""
+    from vdx import console
+    hc = {"eval_return": 120.0, "eval_demo_distance": 1.5, "eval_normalized_return": 0.25}
+    pm = {"eval_return": 0.0, "eval_demo_distance": 0.04}
+    rl = {"eval_return": -3.0, "eval_success_any": 0.5, "eval_success_final": 0.25}
+    assert console.headline(hc) == "normalized_return=0.25"
+    assert console.headline(pm) == "demo_distance=0.04"
+    assert console.headline(rl) == "success_any=0.5 success_final=0.25 return=-3"
+
+
+def test_grid_step_lines_are_per_setting():
+    """With grid settings the step line averages nothing across them: each setting's own line
+    follows (the means of its seeds)."""
+    from vdx import console
+    rec = {"step": 100, "env_steps": 400, "eval_return": 2.0, "eval_return/seeds": [1.0, 3.0],
+           "critic_loss": 0.5, "diverged/seeds": [0, 0], "steps_per_second": 10.0}
+    groups = [("critic_lr=0.001", [0]), ("critic_lr=0.0003", [1])]
+    line = console.eval_line(rec, None, groups)
+    assert line == "step 100 | env_steps 400 | 2 grid settings, per setting below | 10.0 steps/s"
+    assert console.group_lines(rec, groups) == ["  setting critic_lr=0.001 (1 seed): return=1",
+                                                "  setting critic_lr=0.0003 (1 seed): return=3"]
+    assert "eval_return 2" in console.eval_line(rec)  # one setting: the mean over the seeds

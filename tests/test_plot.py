@@ -95,3 +95,63 @@ def test_metric_typo_names_the_nearest(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert "did you mean eval_exact_success" in err and "accepted:" in err
+
+
+def _records_run(directory, records, name="pm_vdi", sweep=None):
+    os.makedirs(directory, exist_ok=True)
+    c = config_lib.base_config()
+    c.name, c.num_seeds = name, len(records[0].get("eval_return/seeds", [0]))
+    for k, v in (sweep or {}).items():
+        c.sweep[k] = v
+    log_lib.write_config(str(directory), c)
+    with open(os.path.join(directory, log_lib.METRICS_FILE), "w") as f:
+        for step, rec in enumerate(records):
+            f.write(json.dumps({"step": step * 10, "env_steps": step * 100, **rec}) + "\n")
+    return str(directory)
+
+
+def test_imitation_default_metric_is_what_was_learned(tmp_path):
+    """An imitation run's default curve is the return over the demonstrations' return where the
+    env has a reward, else the distance to the demonstrated states, never the (0) return."""
+    with_reward = _records_run(tmp_path / "hc", [
+        {"eval_return": 0.0, "eval_demo_distance": 2.0, "eval_normalized_return": 0.1},
+        {"eval_return": 0.0, "eval_demo_distance": 1.0, "eval_normalized_return": 0.4}])
+    no_reward = _records_run(tmp_path / "pm", [{"eval_return": 0.0, "eval_demo_distance": 2.0},
+                                               {"eval_return": 0.0, "eval_demo_distance": 0.5}])
+    rl = _records_run(tmp_path / "td3", [{"eval_return": -3.0}, {"eval_return": -1.0}])
+    assert [plots._records(r, None)[1] for r in (with_reward, no_reward, rl)] == [
+        "eval_normalized_return", "eval_demo_distance", "eval_return"]
+    assert plots.load_curve(no_reward).mean.tolist() == [2.0, 0.5]
+    assert plots.metric_label("eval_demo_distance") == "distance to the demonstrated states"
+
+
+def test_grid_legend_names_settings_and_fits_the_figure(tmp_path):
+    """A grid run next to a plain run of the same config: labels name the grid settings, not the
+    raw sweep field (`sweep=None critic_lr=[...]`), and the legend is no wider than the figure."""
+    grid = _records_run(tmp_path / "grid", [
+        {"eval_return": 1.0, "eval_return/seeds": [1.0, 2.0, 3.0]},
+        {"eval_return": 2.0, "eval_return/seeds": [2.0, 3.0, 4.0]}],
+        name="pointmass_uvd_long_name", sweep={"critic_lr": [1e-4, 3e-4, 1e-3]})
+    plain = _records_run(tmp_path / "plain", [
+        {"eval_return": 1.0, "eval_return/seeds": [1.0, 1.0, 1.0]},
+        {"eval_return": 2.0, "eval_return/seeds": [2.0, 2.0, 2.0]}],
+        name="pointmass_uvd_long_name")
+    captured = []
+    original = plots.plot_curves
+    plots.plot_curves = lambda curves, metric, *a, **k: captured.append(curves)
+    try:
+        plots.plot_runs([grid, plain], str(tmp_path / "x.png"))
+    finally:
+        plots.plot_curves = original
+    curves = captured[0]
+    assert [(c.label, c.setting) for c in curves][:3] == [
+        ("pointmass_uvd_long_name (grid)", "critic_lr=0.0001"),
+        ("pointmass_uvd_long_name (grid)", "critic_lr=0.0003"),
+        ("pointmass_uvd_long_name (grid)", "critic_lr=0.001")]
+    assert all("sweep" not in c.label for c in curves)
+    fig = plots.figure(curves, "eval_return")
+    fig.canvas.draw()
+    legend = fig.axes[0].get_legend()
+    assert legend.get_window_extent().width <= fig.bbox.width
+    assert [t.get_text() for t in legend.get_texts()][0] == \
+        "pointmass_uvd_long_name (grid), critic_lr=0.0001 (1 seed)"

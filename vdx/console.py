@@ -49,9 +49,22 @@ class Console:
             self.bar = None
 
 
+def headline_metrics(rec: dict) -> tuple[str, ...]:
+    """The metrics that say what a run learned (its summary, progress bar, grid lines and
+    `vdx.plot`'s default, the first of them a record has): for an imitation run (one that logs
+    `eval_demo_distance`) the return over the demonstrations' return (`eval_normalized_return`,
+    where the env has a reward), else `eval_demo_distance` (imitation has no training reward);
+    for the others the success rates and the return."""
+    if "eval_demo_distance" in rec:
+        if rec.get("eval_normalized_return") is not None:
+            return ("eval_normalized_return",)
+        return ("eval_demo_distance",)
+    return ("eval_success_any", "eval_success_final", "eval_return")
+
+
 def headline(rec: dict) -> str:
     parts = []
-    for name in ("eval_success_any", "eval_success_final", "eval_return"):
+    for name in headline_metrics(rec):
         if rec.get(name) is not None:
             parts.append(f"{name[5:]}={rec[name]:.3g}")
     return " ".join(parts)
@@ -66,7 +79,7 @@ def group_lines(rec: dict, groups, prefix: str = "  setting ") -> list[str]:
     out = []
     for label, seeds in groups:
         parts = []
-        for name in ("eval_success_any", "eval_success_final", "eval_return", "eval_exact_success"):
+        for name in (*headline_metrics(rec), "eval_exact_success"):
             values = rec.get(f"{name}/seeds")
             if not values:
                 continue
@@ -78,11 +91,19 @@ def group_lines(rec: dict, groups, prefix: str = "  setting ") -> list[str]:
     return out
 
 
-def eval_line(rec: dict, eta: float | None = None) -> str:
+def eval_line(rec: dict, eta: float | None = None, groups=None) -> str:
+    """The console line of an evaluation record: step, env steps, the evaluation metrics and
+    losses (means over the seeds), steps/s and the ETA. With grid settings (`groups`) no metric
+    is averaged across settings: the line says they follow, one line each (`group_lines`)."""
     shown = [f"step {rec['step']}", f"env_steps {rec['env_steps']}"]
-    evals = [f"{k} {fmt(v)}" for k, v in rec.items() if k.startswith("eval_") and "/" not in k]
-    train = [f"{k} {fmt(rec[k])}" for k in sorted(rec) if k.endswith("_loss") or k.endswith("_nll")
-             if "/" not in k and rec[k] is not None]
+    if groups:
+        evals = [f"{len(groups)} grid settings, per setting below"]
+        train = []
+    else:
+        evals = [f"{k} {fmt(v)}" for k, v in rec.items() if k.startswith("eval_") and "/" not in k]
+        train = [f"{k} {fmt(rec[k])}" for k in sorted(rec)
+                 if (k.endswith("_loss") or k.endswith("_nll")) and "/" not in k
+                 and rec[k] is not None]
     line = " | ".join(shown + [" ".join(evals)] + ([" ".join(train)] if train else []))
     if rec.get("steps_per_second"):
         line += f" | {rec['steps_per_second']:.1f} steps/s"

@@ -379,7 +379,7 @@ def _run_claimed(config, workdir, out, t_session, layout, overrides, command, dr
         done = step - start_step
         elapsed = time.time() - t_loop - compile_seconds[0]
         eta = (total - step) * elapsed / done if done > 0 else None
-        out.info(console_lib.eval_line(rec, eta))
+        out.info(console_lib.eval_line(rec, eta, groups))
         for line in console_lib.group_lines(rec, groups):
             out.info(line)
         return rec
@@ -415,7 +415,7 @@ def _run_claimed(config, workdir, out, t_session, layout, overrides, command, dr
                              f"frozen, excluded from the means; the other seeds go on")
             doing = f"writing metrics.jsonl at step {step}"
             last_rec = evaluation(train_means, sps)
-            out.advance(n, console_lib.headline(last_rec))
+            out.advance(n, "" if groups else console_lib.headline(last_rec))
             due = checkpoint_due(config, step, last_checkpoint, time.time() - t_checkpoint)
             if jax.process_count() > 1:  # the processes save together: process 0's clock decides
                 due = bool(multihost_utils.broadcast_one_to_all(np.int32(due)))
@@ -463,12 +463,13 @@ def _run_claimed(config, workdir, out, t_session, layout, overrides, command, dr
     diverged = divergence(status, trainer.diverged_loss_names)
     if not primary:
         return EXIT_DIVERGED if diverged else EXIT_OK
-    headline = console_lib.headline(last_rec) or "no evaluation"
+    kept = num_seeds - len(diverged)
+    headline = (f"{kept} seed(s) of {len(groups)} grid settings: per setting above" if groups
+                else f"{console_lib.headline(last_rec) or 'no evaluation'} (mean of {kept} "
+                     f"seed(s))")
     summary = (f"{step} train steps ({step * steps_to_env} env steps, "
                f"{int(np.max(status['updates']))} gradient updates) in {wall():.1f} s; "
-               f"{headline} (mean of {num_seeds - len(diverged)} seed(s)"
-               f"{f' of {len(groups)} grid settings: per setting above' if groups else ''}); "
-               f"workdir {workdir}")
+               f"{headline}; workdir {workdir}")
     for line in console_lib.group_lines(last_rec, groups, prefix="vdx.run: grid setting "):
         print(line, flush=True)
     if diverged:

@@ -20,7 +20,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories (workdirs)")
     parser.add_argument("--out", default=None, help="output image (png, pdf, svg)")
     parser.add_argument("--metric", default=None,
-                        help="metric of metrics.jsonl (default: eval_success_any, else eval_return)")
+                        help="metric of metrics.jsonl (default: eval_success_any, else eval_return; "
+                             "imitation: eval_normalized_return, else eval_demo_distance)")
     parser.add_argument("--labels", nargs="+", default=None, help="one label per run")
     parser.add_argument("--title", default=None)
     args = parser.parse_args(argv)

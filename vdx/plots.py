@@ -1,7 +1,9 @@
 """Learning curves from run directories, in the style of the paper's Figures 2 and 3.
 
-One line per run: the mean over its non-diverged seeds of a metric (default: the success rate at
-any step of the episode, the authors' count) against environment steps, with the min-max range
+One line per run: the mean over its non-diverged seeds of a metric (default: the first of
+`vdx.console.headline_metrics` the run logs: the success rate at any step of the episode, the
+authors' count, else the return; for imitation the return over the demonstrations' return, else
+the distance to the demonstrated states) against environment steps, with the min-max range
 over those seeds shaded; a run of a grid sweep (`config.sweep`) is one line per setting, never a
 band over settings. The data is `metrics.jsonl` of each run (see vdx.logging).
 
@@ -14,21 +16,25 @@ env defines reference values of the plotted metric (the cliff walk's `eval_exact
 from __future__ import annotations
 
 import os
+import textwrap
 from dataclasses import dataclass
 
 import numpy as np
 
+from vdx import console
 from vdx import logging as log_lib
 
-DEFAULT_METRICS = ("eval_success_any", "eval_return")
 LABELS = {"eval_success_any": "success rate (goal reached at any step)",
           "eval_success_final": "success rate (goal reached at the final step)",
           "eval_return": "evaluation return",
+          "eval_normalized_return": "return / the demonstrations' return",
+          "eval_demo_distance": "distance to the demonstrated states",
           "eval_exact_success": "success probability of the greedy policy (exact)",
           "eval_cliff_path_moves": "fraction of moves along the cliff",
           "critic_loss": "critic loss", "actor_loss": "actor loss",
           "density_nll": "density negative log-likelihood",
           "steps_per_second": "train steps per second", "wall_seconds": "wall-clock seconds"}
+LEGEND_WIDTH = 60  # characters per legend line (small font): the width of the 5-inch figure
 # metric -> {record field holding a reference value: its label}
 REFERENCES = {"eval_exact_success": {"eval_exact_optimum": "optimal policy",
                                      "eval_exact_cliff_path": "path along the cliff"}}
@@ -81,7 +87,8 @@ def _records(run_dir: str, metric: str | None):
     records = log_lib.read_metrics(path)
     if not records:
         raise PlotError(f"{path} is empty (no evaluation yet)")
-    metric = metric or next((m for m in DEFAULT_METRICS if any(m in r for r in records)), None)
+    metric = metric or next((m for m in console.headline_metrics(records[-1])
+                             if any(m in r for r in records)), None)
     if metric is None or not any(metric in r for r in records):
         import difflib
         names = sorted({k for r in records for k in r if "/" not in k})
@@ -165,7 +172,8 @@ def figure(curves: list[Curve], metric: str, title: str | None = None):
         if c.diverged:
             seeds += f", {c.diverged} diverged"
         name = f"{c.label}, {c.setting}" if c.setting else c.label
-        ax.plot(c.env_steps, c.mean, color=colour, linewidth=1.8, label=f"{name} ({seeds})")
+        ax.plot(c.env_steps, c.mean, color=colour, linewidth=1.8,
+                label=textwrap.fill(f"{name} ({seeds})", LEGEND_WIDTH))
     references = {}
     for c in curves:
         references.update(c.references or {})
@@ -184,10 +192,11 @@ def figure(curves: list[Curve], metric: str, title: str | None = None):
         ax.spines[side].set_visible(False)
     if title:
         ax.set_title(title)
-    handles, _ = ax.get_legend_handles_labels()
-    # below the axes, never over the curves
+    handles, labels = ax.get_legend_handles_labels()
+    # below the axes, never over the curves; two columns only where short labels fit the width
+    short = all(len(line) <= LEGEND_WIDTH // 2 for text in labels for line in text.split("\n"))
     ax.legend(frameon=False, fontsize="small", loc="upper center", bbox_to_anchor=(0.5, -0.18),
-              ncol=1 if len(handles) > 4 else min(len(handles), 2))
+              ncol=1 if len(handles) > 4 or not short else min(len(handles), 2))
     return fig
 
 
@@ -201,7 +210,9 @@ def _differences(run_dirs: list[str]) -> list[str]:
         except (OSError, ValueError):
             flats.append(None)
     known = [f for f in flats if f is not None]
-    keys = sorted({k for f in known for k in f if k not in ("name",) + log_lib.TIMING_FIELDS})
+    # a grid's sweep values are not told apart here: each of its settings is its own curve
+    keys = sorted({k for f in known for k in f if k not in ("name",) + log_lib.TIMING_FIELDS
+                   and k.split(".")[0] != "sweep"})
     varying = [k for k in keys if len({repr(f.get(k)) for f in known}) > 1]
     return ["" if f is None else " ".join(f"{k.split('.')[-1]}={_short(f.get(k))}"
                                          for k in varying[:3]) for f in flats]
