@@ -268,3 +268,29 @@ def test_halfcheetah_loads_without_the_settotalmass_warning(tmp_path):
     assert proc.stderr.splitlines() == [proc.stderr.strip()], proc.stderr  # one line
     assert proc.stderr.startswith("vdx.run: error: config.demos.variant=")
     assert "settotalmass" not in proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize("name", ["Ant", pytest.param("Humanoid", marks=pytest.mark.heavy),
+                                  pytest.param("Humanoid-NonExploitable",
+                                               marks=pytest.mark.heavy)])
+def test_reset_observation_carries_the_sampled_qpos_qvel(name):
+    """The reset observation's qpos / qvel terms are the sampled init_qpos + noise and
+    init_qvel + noise, as gymnasium returns them, not mjx.forward's normalised root quaternion
+    (Ant: quaternion w 0.9932 vs 0.9033 before); qpos[2:] then qvel (Humanoid-NonExploitable:
+    qvel[2:]) lead the observation."""
+    env = envs.make(name)
+    keys = jax.random.split(jax.random.key(3), 4)
+    states = jax.jit(jax.vmap(env.reset))(keys)
+    s = env.reset_noise_scale
+    for key, obs in zip(keys, np.asarray(states.obs)):
+        _, kq, kv = jax.random.split(key, 3)  # as LocomotionEnv.reset draws them
+        qpos = np.asarray(env._init_qpos + jax.random.uniform(kq, (env.nq,), jnp.float32, -s, s))
+        qvel = np.asarray(env._init_qvel + jax.random.uniform(kv, (env.nv,), jnp.float32, -s, s)
+                          if env.qvel_noise == "uniform"
+                          else env._init_qvel + s * jax.random.normal(kv, (env.nv,), jnp.float32))
+        assert abs(np.linalg.norm(qpos[3:7]) - 1.0) > 1e-5  # the sample is not a unit quaternion
+        velocities = qvel[2:] if name == "Humanoid-NonExploitable" else qvel
+        # equal up to float32 rounding of the fused noise (1 ulp); the quaternion was off by 0.1
+        np.testing.assert_allclose(obs[:env.nq - 2], qpos[2:], rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(obs[env.nq - 2:env.nq - 2 + velocities.size], velocities,
+                                   rtol=1e-6, atol=1e-7)

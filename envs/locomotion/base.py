@@ -248,7 +248,11 @@ class LocomotionEnv(Env):
         `set_state`), previous action zeros, metrics zeros."""
         zeros = jnp.zeros(self.action_size, jnp.float32)
         d = self._forwarded(qpos, qvel, zeros)
-        d = d.replace(qacc_warmstart=jnp.zeros_like(d.qacc_warmstart))
+        # (qpos, qvel) as given, in the observation and the state: mjx.forward returns qpos with
+        # its quaternions normalised, gymnasium keeps (and observes) them as set; both normalise
+        # them in the first step
+        d = d.replace(qpos=_f32(qpos), qvel=_f32(qvel),
+                      qacc_warmstart=jnp.zeros_like(d.qacc_warmstart))
         obs = self._obs(d.qpos, d.qvel, zeros, d if self.needs_forward else None)
         metrics = {k: jnp.zeros((), jnp.float32) for k in self.metric_names}
         metrics["x_position"] = d.qpos[0]
