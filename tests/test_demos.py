@@ -516,6 +516,8 @@ def test_info_output(saved, recorded, capsys):
     assert f"file: {saved}" in out
     assert "env: FakePoint(bound=0.6, episode_length=12)" in out
     assert "source: test push_right" in out
+    assert out.strip().splitlines()[-1].startswith(  # a passed check says so
+        "check-env: passed: env FakePoint(bound=0.6, episode_length=12) takes the file")
     assert "trajectories: 5 (padded to T=12 steps" in out
     lengths = recorded.lengths
     assert (f"lengths: min {lengths.min()} mean {lengths.mean():.1f} max {lengths.max()}"

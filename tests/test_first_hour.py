@@ -174,3 +174,39 @@ def test_grid_step_lines_are_per_setting():
     assert console.group_lines(rec, groups) == ["  setting critic_lr=0.001 (1 seed): return=1",
                                                 "  setting critic_lr=0.0003 (1 seed): return=3"]
     assert "eval_return 2" in console.eval_line(rec)  # one setting: the mean over the seeds
+
+
+def test_resume_sees_a_run_still_compiling(tmp_path, capsys, monkeypatch):
+    """While a run is in its slow phases (here: making the learner), `--resume` finds it and is
+    refused, naming the process, instead of "no run to resume"."""
+    from vdx import checks, cli, loop, train
+    monkeypatch.chdir(tmp_path)
+    config = tmp_path / "tiny.py"
+    config.write_text(tiny_config(seeds=1, steps=50))
+    seen = {}
+    make_train = train.make_train
+
+    def while_compiling(config_, env=None):
+        seen["status"] = cli.main(["--config", str(config), "--resume"], progress=False)
+        seen["err"] = capsys.readouterr().err
+        raise checks.RunError("stopped by the test")
+
+    monkeypatch.setattr(train, "make_train", while_compiling)
+    assert cli.main(["--config", str(config)], progress=False) == loop.EXIT_USAGE
+    monkeypatch.setattr(train, "make_train", make_train)
+    assert seen["status"] == loop.EXIT_USAGE
+    assert "is in use by process " in seen["err"] and "runs/tiny/" in seen["err"], seen["err"]
+
+
+def test_gail_keeps_the_smallest_buffer_and_says_so(capsys):
+    """An on-policy learner reads no replay: the trainer keeps the smallest transition buffer
+    (two episodes per env) whatever replay_size says, and the header says it is not replay."""
+    from vdx import cli, loop
+    argv = ["--config", "pointmass_gail:smoke", "--workdir", "unused", "--dry-run",
+            "--config.replay_size=100000"]
+    assert cli.main(argv, progress=False) == loop.EXIT_OK
+    memory = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("memory: "))
+    config, _, _ = cli.parse_args(argv[:4])
+    smallest = 2 * 30 * config.num_envs  # PointMass path episodes of 30 steps
+    assert f"the smallest transition buffer ({smallest} per seed: learner gail trains on its " \
+           f"rollouts, no replay; replay_size unused)" in memory, memory

@@ -227,11 +227,13 @@ def test_plot_writes_png(full_run, tmp_path):
     assert plot.main([workdir, "--metric", "eval_nope"]) == 2
 
 
-def test_render_cliffwalk_strip_and_video(full_run, tmp_path):
+def test_render_cliffwalk_strip_and_video(full_run, tmp_path, caplog):
     from vdx import render
     _, workdir = full_run
     out = render.render_run(workdir, str(tmp_path / "episode.png"), log=lambda *_: None)
     assert out == str(tmp_path / "episode.png")
+    # no orbax warnings through absl (read-only CheckpointManagerOptions)
+    assert [r.getMessage() for r in caplog.records if r.levelname == "WARNING"] == []
     from PIL import Image
     image = np.asarray(Image.open(out))
     assert image.ndim == 3 and image.shape[1] > image.shape[0]

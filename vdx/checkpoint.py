@@ -415,10 +415,13 @@ class Checkpointer:
         self.directory = os.path.abspath(os.fspath(directory))
         self.read_only = read_only
         # cleanup_tmp_directories: the tmp dirs of saves killed midway are removed on open.
-        options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=not read_only,
+        # read only: no keeping or save interval (orbax warns through absl when they are set)
+        extra = {"save_interval_steps": 0} if read_only else {}
+        options = ocp.CheckpointManagerOptions(max_to_keep=None if read_only else keep,
+                                               create=not read_only,
                                                enable_async_checkpointing=False,
                                                cleanup_tmp_directories=not read_only,
-                                               read_only=read_only)
+                                               read_only=read_only, **extra)
         with _quiet():
             self._manager = ocp.CheckpointManager(self.directory, options=options,
                                                   item_names=("learner", "replay", "meta"))

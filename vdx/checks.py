@@ -126,7 +126,8 @@ def fmt_bytes(n: float) -> str:
     return f"{n:.1f} TiB"
 
 
-def check_memory(abstract_state, config, device=None, layout=None) -> str:
+def check_memory(abstract_state, config, device=None, layout=None,
+                 reads_replay: bool = True) -> str:
     """Raises RunError when the seed-stacked TrainState cannot fit; returns a summary line.
     With `layout` (`vdx.sharding.Layout`; `abstract_state` then has its padded seed axis), the
     estimate is per device: the state's bytes / the mesh's devices, checked against each device
@@ -141,8 +142,12 @@ def check_memory(abstract_state, config, device=None, layout=None) -> str:
     need = int(per_device * (local if device.platform == "cpu" else 1) * MEMORY_HEADROOM) \
         + (64 << 20)
     free, where = available_memory(device)
+    stored = replay_transitions(abstract_state)
     summary = (f"train state {fmt_bytes(total)} for {config.num_seeds} seed(s), of which replay "
-               f"buffers {fmt_bytes(replay)} ({config.replay_size} transitions per seed)")
+               f"buffers {fmt_bytes(replay)} ({stored} transitions per seed)" if reads_replay else
+               f"train state {fmt_bytes(total)} for {config.num_seeds} seed(s), of which "
+               f"{fmt_bytes(replay)} the smallest transition buffer ({stored} per seed: learner "
+               f"{config.learner} trains on its rollouts, no replay; replay_size unused)")
     if layout is not None:
         dummies = layout.padded - layout.num_seeds
         summary += (f"; {fmt_bytes(per_device)} per device ({layout.seeds_per_device} seed(s) "
@@ -154,6 +159,12 @@ def check_memory(abstract_state, config, device=None, layout=None) -> str:
             f"about {fmt_bytes(need)} of device memory ({summary}), but {where}; accepted: a "
             f"smaller replay_size or num_seeds, or more devices (config.devices)")
     return f"memory: {summary}; {where}"
+
+
+def replay_transitions(abstract_state) -> int:
+    """Transitions per seed the (seed-stacked) state's replay buffer holds: rows x envs."""
+    leaf = jax.tree.leaves(abstract_state.buffer.data)[0]
+    return int(leaf.shape[1]) * int(leaf.shape[2])
 
 
 def check_disk(workdir: str, abstract_state, config, warn=None) -> None:

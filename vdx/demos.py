@@ -922,6 +922,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             demos = load(args.file, check_env=args.check_env)
             print(info_text(demos, per_trajectory=args.trajectories))
+            if args.check_env:
+                print(f"check-env: passed: env {demos.env_description()} takes the file (action and "
+                      f"qpos/qvel sizes, stored observations = its observe(qpos, qvel, "
+                      f"previous action))")
     except DemoError as e:
         print(f"vdx.demos: error: {' '.join(str(e).split())}", file=sys.stderr, flush=True)
         return EXIT_USAGE

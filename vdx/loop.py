@@ -279,7 +279,8 @@ def _run_claimed(config, workdir, out, t_session, layout, overrides, command, dr
     with guard.native("tracing the train state's shapes"):
         abstract = sharding.abstract_state(trainer, layout)  # the padded seed axis, sharded
     device = next(d for d in layout.mesh.devices.flat if d.process_index == jax.process_index())
-    memory_line = checks.check_memory(abstract, config, device, layout)
+    memory_line = checks.check_memory(abstract, config, device, layout,
+                                      reads_replay=trainer.learner.reads_replay)
     if dry_run:
         for k, v in sorted(ckpt_lib.config_to_dict(config).items()):
             out.info(f"  {k} = {json.dumps(v, sort_keys=True)}")

@@ -128,7 +128,7 @@ class Trainer:
         learner_state = learner.init(tuple(learner_keys), hparams)
         env_state = jax.vmap(env.reset)(jax.random.split(env_key, c.num_envs))
         buffer = buffers.init(self.example_transition(), num_envs=c.num_envs,
-                              capacity=c.replay_size, max_episode_length=env.episode_length)
+                              capacity=self.buffer_capacity, max_episode_length=env.episode_length)
         i32 = lambda v: jnp.asarray(v, jnp.int32)
         state = TrainState(learner=learner_state, buffer=buffer, env_state=env_state, key=key,
                           iteration=i32(0), updates=i32(0), hparams=hparams, diverged=i32(0),
@@ -136,6 +136,16 @@ class Trainer:
         # Every leaf its own buffer (targets start as copies, next_obs as obs, ...), so the whole
         # state can be donated to the compiled chunk.
         return jax.tree.map(jnp.copy, state)
+
+    @property
+    def buffer_capacity(self) -> int:
+        """Transitions the replay buffer holds: `config.replay_size`; for a learner that reads no
+        replay (on-policy), the smallest buffer `buffers.init` accepts (two episodes per env),
+        whatever replay_size says."""
+        c = self.config
+        if self.learner.reads_replay:
+            return c.replay_size
+        return 2 * self.env.episode_length * c.num_envs
 
     def example_transition(self) -> Transition:
         env = self.env

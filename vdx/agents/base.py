@@ -121,3 +121,9 @@ class Learner:
     def uses_rollout(self) -> bool:
         """Whether a declared sample is the current train step's rollout (on-policy)."""
         return any(s.rollout for s in self.samples.values())
+
+    @property
+    def reads_replay(self) -> bool:
+        """Whether a declared sample is drawn from the replay buffer (off-policy); an on-policy
+        learner (gail) reads only its rollouts, and the trainer keeps the smallest buffer."""
+        return any(not s.rollout for s in self.samples.values())
