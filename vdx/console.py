@@ -53,7 +53,7 @@ def headline_metrics(rec: dict) -> tuple[str, ...]:
     """The metrics that say what a run learned (its summary, progress bar, grid lines and
     `vdx.plot`'s default, the first of them a record has): for an imitation run (one that logs
     `eval_demo_distance`) the return over the demonstrations' return (`eval_normalized_return`,
-    where the env has a reward), else `eval_demo_distance` (imitation has no training reward);
+    where the env has a reward and the demonstrations' return is positive), else `eval_demo_distance` (imitation has no training reward);
     for the others the success rates and the return."""
     if "eval_demo_distance" in rec:
         if rec.get("eval_normalized_return") is not None:

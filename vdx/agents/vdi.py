@@ -38,7 +38,7 @@ env's raw observations.
 Evaluation adds (the `Learner.evaluate` hook): `eval_demo_distance`, the mean over demonstrated
 states of the smallest distance to a state the episode visited (raw observation units of the
 kept features; mean over episodes), its normalised-space twin, `eval_normalized_return`,
-the return over the demonstrations' mean return (where that is not 0), and where the env reports
+the return over the demonstrations' mean return (where that is positive), and where the env reports
 a fall penalty (`metrics(state)["reward_fall"]`, Humanoid-NonExploitable) `eval_fall_fraction`,
 the fraction of evaluation steps that ended fallen.
 
@@ -533,7 +533,8 @@ def make_evaluate(order: Sequence[int], raw_demos: jax.Array, mean_return: float
             "eval_demo_distance_normalized": jnp.mean(demo_distance(
                 normalize(obs, order, state.norm_low, state.norm_high), mask,
                 normalize(raw_demos, order, state.norm_low, state.norm_high)))}
-        if mean_return != 0 and math.isfinite(mean_return):
+        if mean_return > 0 and math.isfinite(mean_return):  # a fraction of a negative return
+            # reads backwards (a worse agent scores higher), so it is left out
             metrics["eval_normalized_return"] = jnp.mean(episodes["return"]) / mean_return
         fall = episodes.get("env_metrics", {}).get("reward_fall")
         if fall is not None:  # the locomotion envs' fall penalty term (Humanoid-NonExploitable)
