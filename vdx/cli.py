@@ -13,7 +13,8 @@
 * `--resume` (= `--workdir latest`) resumes the newest runs/<config name>/<timestamp> run (a
   run started without --workdir); the start and the interruption message name the workdir.
 * `--config FILE[:ARG]` an ml_collections config file whose `get_config(ARG)` returns the config
-  (ARG: "" / absent = the full experiment, "smoke" = a CPU run of under two minutes). A file
+  (ARG: "" / absent = the full experiment, "smoke" = a short CPU run: tiny networks, 200 train steps; under a minute on
+  PointMass, minutes of compiling on the MJX envs, README "Running experiments"). A file
   that does not load (syntax error, an exception, no get_config) or returns no vdx config
   (another project's, a mistyped field) is one line naming the file and the problem. The config
   is locked: a mistyped `--config.<field>` fails with the nearest valid names. The free-form
