@@ -241,3 +241,56 @@ def test_bad_settings_fail_with_one_line():
         with pytest.raises(ValueError, match=field) as e:
             envs.make("Humanoid", **kwargs)
         assert "\n" not in str(e.value)
+
+
+def test_halfcheetah_loads_without_the_settotalmass_warning(tmp_path):
+    """The HalfCheetah model is gymnasium's with settotalmass="14" applied after loading: the
+    same model, bit for bit, and no MuJoCo deprecation warning (or blank lines) before a run's
+    one error line."""
+    import os
+
+    import mujoco
+    from conftest import run_cli
+    env = envs.make("HalfCheetah")
+    with open(os.path.join(os.path.dirname(envs.__file__), "assets",
+                           "locomotion_half_cheetah.xml")) as f:
+        source = f.read()
+    gymnasium_style = mujoco.MjModel.from_xml_string(
+        source.replace('inertiafromgeom="true"', 'inertiafromgeom="true" settotalmass="14"'))
+    for field in ("body_mass", "body_inertia", "body_subtreemass", "dof_invweight0",
+                  "body_invweight0", "actuator_acc0"):
+        np.testing.assert_array_equal(getattr(env.mj_model, field),
+                                      getattr(gymnasium_style, field), err_msg=field)
+    proc = run_cli("vdx.run", "--config", "halfcheetah_vdi:smoke", "--workdir",
+                   str(tmp_path / "run"), "--config.demos.variant=states+previous_action",
+                   timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.splitlines() == [proc.stderr.strip()], proc.stderr  # one line
+    assert proc.stderr.startswith("vdx.run: error: config.demos.variant=")
+    assert "settotalmass" not in proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize("name", ["Ant", pytest.param("Humanoid", marks=pytest.mark.heavy),
+                                  pytest.param("Humanoid-NonExploitable",
+                                               marks=pytest.mark.heavy)])
+def test_reset_observation_carries_the_sampled_qpos_qvel(name):
+    """The reset observation's qpos / qvel terms are the sampled init_qpos + noise and
+    init_qvel + noise, as gymnasium returns them, not mjx.forward's normalised root quaternion
+    (Ant: quaternion w 0.9932 vs 0.9033 before); qpos[2:] then qvel (Humanoid-NonExploitable:
+    qvel[2:]) lead the observation."""
+    env = envs.make(name)
+    keys = jax.random.split(jax.random.key(3), 4)
+    states = jax.jit(jax.vmap(env.reset))(keys)
+    s = env.reset_noise_scale
+    for key, obs in zip(keys, np.asarray(states.obs)):
+        _, kq, kv = jax.random.split(key, 3)  # as LocomotionEnv.reset draws them
+        qpos = np.asarray(env._init_qpos + jax.random.uniform(kq, (env.nq,), jnp.float32, -s, s))
+        qvel = np.asarray(env._init_qvel + jax.random.uniform(kv, (env.nv,), jnp.float32, -s, s)
+                          if env.qvel_noise == "uniform"
+                          else env._init_qvel + s * jax.random.normal(kv, (env.nv,), jnp.float32))
+        assert abs(np.linalg.norm(qpos[3:7]) - 1.0) > 1e-5  # the sample is not a unit quaternion
+        velocities = qvel[2:] if name == "Humanoid-NonExploitable" else qvel
+        # equal up to float32 rounding of the fused noise (1 ulp); the quaternion was off by 0.1
+        np.testing.assert_allclose(obs[:env.nq - 2], qpos[2:], rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(obs[env.nq - 2:env.nq - 2 + velocities.size], velocities,
+                                   rtol=1e-6, atol=1e-7)

@@ -13,7 +13,8 @@
 * `--resume` (= `--workdir latest`) resumes the newest runs/<config name>/<timestamp> run (a
   run started without --workdir); the start and the interruption message name the workdir.
 * `--config FILE[:ARG]` an ml_collections config file whose `get_config(ARG)` returns the config
-  (ARG: "" / absent = the full experiment, "smoke" = a CPU run of under two minutes). A file
+  (ARG: "" / absent = the full experiment, "smoke" = a short CPU run: tiny networks, 200 train steps; under a minute on
+  PointMass, minutes of compiling on the MJX envs, README "Running experiments"). A file
   that does not load (syntax error, an exception, no get_config) or returns no vdx config
   (another project's, a mistyped field) is one line naming the file and the problem. The config
   is locked: a mistyped `--config.<field>` fails with the nearest valid names. The free-form
@@ -40,7 +41,10 @@
   killed process is taken over. Checkpoints are verified against their checksums on restore; a
   damaged one is moved aside with a warning and the previous one restored.
 
-Before anything compiles, the config is validated (`vdx.config.validate`: every range,
+The cheap checks come first, then each phase that may take a while prints a `... ` line (the
+imitation learners' state normalisation, the train state, the compiles, the first evaluation);
+a Ctrl-C in a phase is one line and status 130 at once (vdx/interrupt.py). Before anything
+compiles, the config is validated (`vdx.config.validate`: every range,
 including each `sweep` value against the field it sweeps, no nan; the env name and settings,
 the matmul precision, the devices) and the device memory of the seed-stacked TrainState (replay
 buffers x seeds, per device of the sweep) is computed exactly with `jax.eval_shape` and compared
@@ -445,10 +449,9 @@ def main(argv: list[str] | None = None, *, progress: bool | None = None) -> int:
     """The command line (without the program name); returns the exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if any(a in ("-h", "--help", "--helpfull") for a in argv):
-        print(USAGE)
-        return loop.EXIT_OK
+        return _to_a_pipe(lambda: print(USAGE) or loop.EXIT_OK)
     if "--list" in argv:
-        return list_configs()
+        return _to_a_pipe(list_configs)
     dry_run = "--dry-run" in argv
     if "--distributed" in argv:  # before anything starts JAX's backend
         from vdx import sharding
@@ -462,6 +465,19 @@ def main(argv: list[str] | None = None, *, progress: bool | None = None) -> int:
     except checks.RunError as e:
         print(f"vdx.run: error: {e}", file=sys.stderr, flush=True)
         return loop.EXIT_USAGE
+
+
+def _to_a_pipe(print_all) -> int:
+    """`print_all()`'s status; 0 without a traceback when the reader of stdout stops early
+    (`python -m vdx.run --list | head -3`): the rest of the text is not wanted."""
+    try:
+        status = print_all()
+        sys.stdout.flush()
+        return status
+    except BrokenPipeError:
+        # stdout is gone; the interpreter's final flush must not raise again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return loop.EXIT_OK
 
 
 def list_configs() -> int:

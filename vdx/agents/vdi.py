@@ -38,7 +38,7 @@ env's raw observations.
 Evaluation adds (the `Learner.evaluate` hook): `eval_demo_distance`, the mean over demonstrated
 states of the smallest distance to a state the episode visited (raw observation units of the
 kept features; mean over episodes), its normalised-space twin, `eval_normalized_return`,
-the return over the demonstrations' mean return (where that is not 0), and where the env reports
+the return over the demonstrations' mean return (where that is positive), and where the env reports
 a fall penalty (`metrics(state)["reward_fall"]`, Humanoid-NonExploitable) `eval_fall_fraction`,
 the fraction of evaluation steps that ended fallen.
 
@@ -99,13 +99,9 @@ def resolve_path(path: str) -> str:
     return in_repo if os.path.exists(in_repo) else path
 
 
-def load_demonstrations(config: ml_collections.ConfigDict, env: envs.Env,
-                        pairs: bool = False) -> Demonstrations:
-    """The selection `config.demos` of its file, in `env`'s observation space (vdx.demos
-    `load_states` / `select_pairs`); DemonstrationError (one line) for a missing file or a
-    selection that does not fit, raised before anything compiles."""
-    from vdx import demos as demos_lib
-
+def demonstration_path(config: ml_collections.ConfigDict) -> str:
+    """The file `config.demos.path` names (`resolve_path`); DemonstrationError (one line) when
+    it is empty or no such file. Cheap: the runner checks it before anything slow."""
     d = config.demos
     if not d.path:
         raise DemonstrationError(
@@ -115,6 +111,18 @@ def load_demonstrations(config: ml_collections.ConfigDict, env: envs.Env,
     if not os.path.isfile(path):
         raise DemonstrationError(f"config.demos.path={d.path!r}: no such demonstration file; "
                                  + RECORD_HINT.format(path=d.path))
+    return path
+
+
+def load_demonstrations(config: ml_collections.ConfigDict, env: envs.Env,
+                        pairs: bool = False) -> Demonstrations:
+    """The selection `config.demos` of its file, in `env`'s observation space (vdx.demos
+    `load_states` / `select_pairs`); DemonstrationError (one line) for a missing file or a
+    selection that does not fit, raised before anything compiles."""
+    from vdx import demos as demos_lib
+
+    d = config.demos
+    path = demonstration_path(config)
     trajectories = tuple(d.trajectories) or None
     try:
         raw = demos_lib.load(path, check_env=False)
@@ -525,7 +533,8 @@ def make_evaluate(order: Sequence[int], raw_demos: jax.Array, mean_return: float
             "eval_demo_distance_normalized": jnp.mean(demo_distance(
                 normalize(obs, order, state.norm_low, state.norm_high), mask,
                 normalize(raw_demos, order, state.norm_low, state.norm_high)))}
-        if mean_return != 0 and math.isfinite(mean_return):
+        if mean_return > 0 and math.isfinite(mean_return):  # a fraction of a negative return
+            # reads backwards (a worse agent scores higher), so it is left out
             metrics["eval_normalized_return"] = jnp.mean(episodes["return"]) / mean_return
         fall = episodes.get("env_metrics", {}).get("reward_fall")
         if fall is not None:  # the locomotion envs' fall penalty term (Humanoid-NonExploitable)

@@ -1,0 +1,212 @@
+"""A new user's first hour on the command line (issue 26): a Ctrl-C during the first compile is one
+line and status 130, the cheap checks come before every expensive phase and each phase says what
+it is doing, and the listing survives a reader that stops early."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+from conftest import REPO, cli_env, tiny_config
+
+
+def test_list_into_head_exits_0_without_a_traceback():
+    proc = subprocess.run(["bash", "-c", "set -o pipefail; "
+                           f"{sys.executable} -m vdx.run --list | head -3"],
+                          cwd=REPO, env=cli_env(), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
+    assert len(proc.stdout.splitlines()) == 3
+
+
+def _cli_without_cache() -> dict:
+    """A CLI subprocess's environment that compiles for real (no persistent cache), so that a
+    compile lasts long enough to be interrupted."""
+    env = cli_env()
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
+    return env
+
+
+def test_ctrl_c_during_the_first_compile_is_one_line_and_130(tmp_path):
+    """SIGINT during the first compile (pointmass_vdi's state normalisation rollouts, before the
+    training loop): status 130 and exactly one line on stderr (it was a 52-line compiler
+    traceback and a Segmentation fault), naming the phase and that a re-run starts over; the
+    workdir's lock is released."""
+    workdir = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "vdx.run", "--config", "pointmass_vdi:smoke",
+                             "--workdir", str(workdir)], cwd=REPO, env=_cli_without_cache(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        seen = []
+        for line in proc.stdout:
+            seen.append(line)
+            if line.startswith("... "):  # the first phase
+                break
+        assert seen and "fitting the state normalisation" in seen[-1], "".join(seen)
+        time.sleep(0.3)  # inside its compile (seconds long without the cache)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("vdx.run: interrupted while "), lines  # in a phase
+    assert lines[0].endswith(f"at step 0; no checkpoint was written yet; re-run the same "
+                             f"command with --workdir {workdir} to start over from step 0")
+    assert (workdir / "vdx.lock").read_text() == ""  # released
+
+
+def _refused(argv, capsys) -> tuple[str, str]:
+    """(stdout, the one error line) of a command the runner refuses."""
+    from vdx import cli, loop
+    assert cli.main(argv, progress=False) == loop.EXIT_USAGE
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("vdx.run: error: "), err
+    return out, lines[0]
+
+
+def test_cheap_checks_come_before_every_slow_phase(tmp_path, capsys):
+    """A bad --workdir, a missing demonstration file and a bad config value are refused before
+    any phase line (`... `): nothing slow ran, and nothing is left behind."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    out, line = _refused(["--config", "pointmass_vdi:smoke", "--workdir", str(blocker / "run")],
+                         capsys)
+    assert "cannot be created" in line and "... " not in out, out
+    out, line = _refused(["--config", "pointmass_vdi:smoke", "--workdir", str(tmp_path / "r"),
+                          f"--config.demos.path={tmp_path / 'none.npz'}"], capsys)
+    assert "config.demos.path=" in line and "... " not in out and "workdir" not in out, out
+    assert not (tmp_path / "r").exists()
+    out, line = _refused(["--config", "pointmass_vdi:smoke", "--workdir", str(tmp_path / "r"),
+                          "--config.critic_lr=-1"], capsys)
+    assert "config.critic_lr" in line and out == "", out
+    # a check that needs the learner (its shapes) removes the workdir it created
+    out, line = _refused(["--config", "pointmass_vdi:smoke", "--workdir", str(tmp_path / "r"),
+                          "--config.replay_size=100000000000"], capsys)
+    assert "config.replay_size" in line and not (tmp_path / "r").exists()
+
+
+def test_phase_lines_in_order(tmp_path, capsys):
+    """Each slow phase says what it is doing, after the header and the workdir, in the order
+    they run: the learner's demonstrations and normalisation, the train state, the evaluation's
+    compile and first run, the train step's compile."""
+    from vdx import cli, loop
+    workdir = tmp_path / "run"
+    argv = ["--config", "pointmass_vdi:smoke", "--workdir", str(workdir),
+            "--config.num_train_steps=100"]
+    assert cli.main(argv, progress=False) == loop.EXIT_OK
+    lines = capsys.readouterr().out.splitlines()
+    starts = ["vdx.run: pointmass_vdi | env PointMass | learner vdi", "overrides: ",
+              "workdir: ", "... loading the demonstrations demos/pointmass_path.npz, fitting the "
+              "state normalisation on them and 2 episodes of fresh policies (compiles the env)",
+              "memory: ", "... initialising the train state of 1 seed(s)",
+              "... compiling the evaluation (4 episodes per seed)",
+              "... running the first evaluation", "step 0 ",
+              "... compiling the train step (a chunk of 100 train steps)", "step 100 ",
+              "vdx.run: finished: "]
+    assert len(lines) == len(starts), lines
+    for line, start in zip(lines, starts):
+        assert line.startswith(start), (line, start)
+    # what imitation learned (PointMass's path has no reward: the distance to the demonstrations)
+    assert " demo_distance=" in lines[-1] and "return=" not in lines[-1], lines[-1]
+    # the same command again: resumes from the final checkpoint, compiles nothing it does not run
+    assert cli.main(argv, progress=False) == loop.EXIT_OK
+    again = capsys.readouterr().out
+    assert "resuming from the checkpoint of step 100" in again and "... compiling" not in again
+
+
+def test_rerun_after_an_interrupt_without_checkpoint_says_it_starts_over(tmp_path, capsys,
+                                                                          monkeypatch):
+    """A run interrupted before its first checkpoint, then the same command: it says it starts
+    over from step 0 and drops the earlier attempt's lines (not "written after the checkpoint")."""
+    from vdx import cli, logging as log_lib, loop, train
+    config = tmp_path / "tiny.py"
+    config.write_text(tiny_config(seeds=1, steps=50))
+    argv = ["--config", str(config), "--workdir", str(tmp_path / "run"),
+            "--config.checkpoint_every=50"]
+
+    def interrupted(self, num_steps, **kwargs):
+        def chunk(state):
+            raise KeyboardInterrupt
+        return chunk
+
+    monkeypatch.setattr(train.Trainer, "sweep_chunk", interrupted)
+    assert cli.main(argv, progress=False) == loop.EXIT_INTERRUPTED
+    monkeypatch.undo()
+    err = capsys.readouterr().err
+    assert "no checkpoint was written yet; re-run the same command with --workdir " in err
+    assert err.strip().endswith("to start over from step 0"), err
+    assert len(log_lib.read_metrics(str(tmp_path / "run"))) == 1  # step 0's evaluation
+    assert cli.main(argv, progress=False) == loop.EXIT_OK
+    out = capsys.readouterr().out
+    assert "no checkpoint in the workdir yet: starting over from step 0" in out
+    assert "dropped 1 line(s) of metrics.jsonl of the attempt that wrote no checkpoint" in out
+    assert [r["step"] for r in log_lib.read_metrics(str(tmp_path / "run"))] == [0, 25, 50]
+
+
+def test_imitation_summary_shows_what_was_learned():
+    """The headline (final summary, progress bar, grid lines) of an imitation record is the
+    return over the demonstrations' return where the env has a reward, else the distance to the
+    demonstrated states, never the return of an env without reward (0)."""
+    from vdx import console
+    hc = {"eval_return": 120.0, "eval_demo_distance": 1.5, "eval_normalized_return": 0.25}
+    pm = {"eval_return": 0.0, "eval_demo_distance": 0.04}
+    rl = {"eval_return": -3.0, "eval_success_any": 0.5, "eval_success_final": 0.25}
+    assert console.headline(hc) == "normalized_return=0.25"
+    assert console.headline(pm) == "demo_distance=0.04"
+    assert console.headline(rl) == "success_any=0.5 success_final=0.25 return=-3"
+
+
+def test_grid_step_lines_are_per_setting():
+    """With grid settings the step line averages nothing across them: each setting's own line
+    follows (the means of its seeds)."""
+    from vdx import console
+    rec = {"step": 100, "env_steps": 400, "eval_return": 2.0, "eval_return/seeds": [1.0, 3.0],
+           "critic_loss": 0.5, "diverged/seeds": [0, 0], "steps_per_second": 10.0}
+    groups = [("critic_lr=0.001", [0]), ("critic_lr=0.0003", [1])]
+    line = console.eval_line(rec, None, groups)
+    assert line == "step 100 | env_steps 400 | 2 grid settings, per setting below | 10.0 steps/s"
+    assert console.group_lines(rec, groups) == ["  setting critic_lr=0.001 (1 seed): return=1",
+                                                "  setting critic_lr=0.0003 (1 seed): return=3"]
+    assert "eval_return 2" in console.eval_line(rec)  # one setting: the mean over the seeds
+
+
+def test_resume_sees_a_run_still_compiling(tmp_path, capsys, monkeypatch):
+    """While a run is in its slow phases (here: making the learner), `--resume` finds it and is
+    refused, naming the process, instead of "no run to resume"."""
+    from vdx import checks, cli, loop, train
+    monkeypatch.chdir(tmp_path)
+    config = tmp_path / "tiny.py"
+    config.write_text(tiny_config(seeds=1, steps=50))
+    seen = {}
+    make_train = train.make_train
+
+    def while_compiling(config_, env=None):
+        seen["status"] = cli.main(["--config", str(config), "--resume"], progress=False)
+        seen["err"] = capsys.readouterr().err
+        raise checks.RunError("stopped by the test")
+
+    monkeypatch.setattr(train, "make_train", while_compiling)
+    assert cli.main(["--config", str(config)], progress=False) == loop.EXIT_USAGE
+    monkeypatch.setattr(train, "make_train", make_train)
+    assert seen["status"] == loop.EXIT_USAGE
+    assert "is in use by process " in seen["err"] and "runs/tiny/" in seen["err"], seen["err"]
+
+
+def test_gail_keeps_the_smallest_buffer_and_says_so(capsys):
+    """An on-policy learner reads no replay: the trainer keeps the smallest transition buffer
+    (two episodes per env) whatever replay_size says, and the header says it is not replay."""
+    from vdx import cli, loop
+    argv = ["--config", "pointmass_gail:smoke", "--workdir", "unused", "--dry-run",
+            "--config.replay_size=100000"]
+    assert cli.main(argv, progress=False) == loop.EXIT_OK
+    memory = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("memory: "))
+    config, _, _ = cli.parse_args(argv[:4])
+    smallest = 2 * 30 * config.num_envs  # PointMass path episodes of 30 steps
+    assert f"the smallest transition buffer ({smallest} per seed: learner gail trains on its " \
+           f"rollouts, no replay; replay_size unused)" in memory, memory
