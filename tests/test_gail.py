@@ -19,7 +19,7 @@ from conftest import experiment as _experiment
 
 from vdx import agents, presets, train
 from vdx import config as config_lib
-from vdx.agents import gail
+from vdx.agents import gail, imitation
 from vdx.agents.base import Learner, Sample
 
 
@@ -161,7 +161,7 @@ def test_gail_declares_the_rollout_and_acts_with_its_own_gaussian():
     action, extras = learner.behaviour(state, obs, jnp.zeros((2, 0)), jax.random.key(3))
     assert np.all(np.abs(np.asarray(action)) <= 1.0)
     np.testing.assert_allclose(action, jnp.clip(extras["raw_action"], -1, 1))
-    s = jnp.clip(gail.vdi.normalize(obs, (0, 1), state.norm_low, state.norm_high), -5, 5)
+    s = jnp.clip(imitation.normalize(obs, (0, 1), state.norm_low, state.norm_high), -5, 5)
     mean, log_std = gail.GaussianPolicy(2, tuple(c.actor_hidden), c.activation,
                                         c.gail.init_log_std).apply(
         {"params": state.agent["policy"]}, s)

@@ -20,7 +20,7 @@ from conftest import experiment as _experiment
 from vdx import buffers, flows, networks, train
 from vdx import config as config_lib
 from vdx import demos as demos_lib
-from vdx.agents import vdi
+from vdx.agents import imitation, vdi
 from vdx.agents.base import Transition
 
 
@@ -65,12 +65,12 @@ def test_state_normalisation_drops_constant_features_and_puts_evens_first():
     states = np.array([[0.0, 10.0, 5.0, -1.0, 2.0],
                        [2.0, 20.0, 5.0, 1.0, 4.0],
                        [1.0, 15.0, 5.0, 0.0, 3.0]], np.float32)
-    order, low, high = vdi.fit_normalization(states)
+    order, low, high = imitation.fit_normalization(states)
     # feature 2 is constant: kept [0, 1, 3, 4] -> evens of the kept [0, 3], then odds [1, 4]
     assert order.tolist() == [0, 3, 1, 4]
     np.testing.assert_array_equal(low, [0.0, -1.0, 10.0, 2.0])
     np.testing.assert_array_equal(high, [2.0, 1.0, 20.0, 4.0])
-    x = vdi.normalize(jnp.asarray(states), tuple(order), low, high)
+    x = imitation.normalize(jnp.asarray(states), tuple(order), low, high)
     np.testing.assert_allclose(x, [[-1, -1, -1, -1], [1, 1, 1, 1], [0, 0, 0, 0]], atol=1e-6)
 
 
@@ -79,7 +79,7 @@ def test_demo_distance_metric():
     mask = jnp.array([[1.0, 1.0, 0.0]])  # the last state does not count
     demo = jnp.array([[0.0, 1.0], [1.0, 0.0], [4.0, 5.0]])
     # nearest counted state: (0,0) at 1, (1,0) at 0, (1,0) at sqrt(9 + 25)
-    np.testing.assert_allclose(vdi.demo_distance(visited, mask, demo),
+    np.testing.assert_allclose(imitation.demo_distance(visited, mask, demo),
                                [(1.0 + 0.0 + math.sqrt(34.0)) / 3], rtol=1e-6)
 
 
@@ -148,7 +148,7 @@ def test_update_regresses_the_critic_to_the_bound_at_s_a(smoothing):
     state = learner.init(tuple(jax.random.split(jax.random.key(1), 2)),
                          train.default_hparams(c))
     order = (0, 1)
-    norm = lambda x: vdi.normalize(x, order, state.norm_low, state.norm_high)
+    norm = lambda x: imitation.normalize(x, order, state.norm_low, state.norm_high)
     batch = Transition(obs=jnp.array([[-0.8, -0.5], [-0.5, -0.5], [0.0, 0.0], [0.0, 0.4]]),
                        desired_goal=jnp.zeros((4, 0)),
                        action=jnp.array([[1.0, 0.0], [0.5, 0.5], [0.0, 1.0], [-1.0, 0.0]]),
@@ -194,7 +194,7 @@ def test_update_regresses_the_critic_to_the_bound_at_s_a(smoothing):
 
 def test_missing_demonstration_file_is_one_line_before_compiling(tmp_path):
     c = _pointmass_vdi(**{"demos.path": str(tmp_path / "nothing.npz")})
-    with pytest.raises(vdi.DemonstrationError) as e:
+    with pytest.raises(imitation.DemonstrationError) as e:
         train.make_train(c)
     message = str(e.value)
     assert "\n" not in message and "nothing.npz" in message
@@ -228,7 +228,7 @@ def test_config_validation_names_the_field(field, value, accepted):
 def test_bc_refuses_demonstrations_without_actions():
     c = config_lib.smoke(_experiment("pointmass_bc"))
     c.demos.variant = "states+previous_action"
-    with pytest.raises(vdi.DemonstrationError, match="config.demos.variant"):
+    with pytest.raises(imitation.DemonstrationError, match="config.demos.variant"):
         train.make_train(c)
 
 

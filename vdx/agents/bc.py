@@ -5,9 +5,9 @@
 
 (the paper's section 2.3 / 4 baseline: maximum likelihood of a_bar under a Gaussian policy with
 fixed variance is this squared error). It runs on the same harness as VDI: states normalised as
-VDI's (the demonstrated states and a few rollouts of fresh noisy policies, `vdx.agents.vdi`),
-the same evaluation metrics (distance of visited to demonstrated states, normalised return).
-It does not learn from the env: the trainer's rollouts only fill the replay buffer, from whose
+VDI's (the demonstrated states and a few rollouts of fresh noisy policies,
+`vdx.agents.imitation`), the same evaluation metrics (distance of visited to demonstrated states,
+normalised return). It does not learn from the env: the trainer's rollouts only fill the replay buffer, from whose
 recent window BC draws states for one diagnostic, `visited_demo_distance` (mean distance of
 recently visited states to their nearest demonstrated state, normalised space).
 """
@@ -23,7 +23,7 @@ from flax import struct
 
 import envs
 from vdx import networks, optim
-from vdx.agents import vdi
+from vdx.agents import imitation
 from vdx.agents.base import Learner, Sample
 
 HYPERPARAMETERS = {"actor_lr": "actor_lr"}
@@ -33,7 +33,7 @@ HYPERPARAMETERS = {"actor_lr": "actor_lr"}
 class State:
     actor: Any
     actor_opt: Any
-    norm_low: jax.Array  # (N,) the state range of the normalisation (as vdi.State)
+    norm_low: jax.Array  # (N,) the state range of the normalisation (imitation.normalize)
     norm_high: jax.Array
 
 
@@ -44,9 +44,9 @@ def bc_loss(policy_fn, params, states: jax.Array, actions: jax.Array) -> jax.Arr
 
 def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     c = config
-    demos = vdi.load_demonstrations(c, env, pairs=True)
+    demos = imitation.load_demonstrations(c, env, pairs=True)
     actor = networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation)
-    order, low, high = vdi.fit_state_space(c, env, demos.states, actor)
+    order, low, high = imitation.fit_state_space(c, env, demos.states, actor)
     order = tuple(int(i) for i in order)
     optimizer = optim.make_optimizer(c.optimizer, c.actor_lr)
     states, actions = jnp.asarray(demos.states), jnp.asarray(demos.actions)
@@ -55,7 +55,7 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     window = max(min(c.vdi.density_window, capacity), c.num_envs)  # recent states
 
     def norm(state, x):
-        return vdi.normalize(x, order, state.norm_low, state.norm_high)
+        return imitation.normalize(x, order, state.norm_low, state.norm_high)
 
     def policy(params, s):
         return actor.apply({"params": params}, s)
@@ -86,4 +86,4 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         name="bc", samples={"visited": Sample(batch_size=c.batch_size, window=window)},
         losses=("bc_loss",), init=init, update=update, act=act,
         num_init_keys=1, num_update_keys=2,
-        evaluate=vdi.make_evaluate(order, states, demos.mean_return))
+        evaluate=imitation.make_evaluate(order, states, demos.mean_return))

@@ -28,7 +28,7 @@ current train step's k x N steps, time-major. One update is one GAIL iteration:
 x is the normalised state (`discriminator_input="state"`) or [state, action]
 (`"state_action"`, demonstrations as `vdx.demos.select_pairs`). States are normalised as VDI's
 (the authors' min/max over the demonstrations and `vdi.normalization_rollouts` fresh noisy
-rollouts; constant features dropped; `vdx.agents.vdi.fit_state_space`), clipped to
+rollouts; constant features dropped; `vdx.agents.imitation.fit_state_space`), clipped to
 [-obs_clip, obs_clip]. The policy is a Gaussian N(mu(s), diag(exp(log_std))) with a
 state-independent log std; the env receives the sample clipped to [-1, 1], the ratio uses the
 unclipped sample. Evaluation: the mean action, and VDI's metrics (`eval_demo_distance`,
@@ -50,7 +50,7 @@ from flax import struct
 
 import envs
 from vdx import networks, optim
-from vdx.agents import vdi
+from vdx.agents import imitation
 from vdx.agents.base import Learner, Rollout, Sample
 
 HYPERPARAMETERS = {"actor_lr": "actor_lr", "discriminator_lr": "gail.discriminator_lr"}
@@ -161,7 +161,7 @@ class State:
     discriminator: Any
     agent_opt: Any
     discriminator_opt: Any
-    norm_low: jax.Array  # (N,) the state range of the normalisation (as vdi.State)
+    norm_low: jax.Array  # (N,) the state range of the normalisation (imitation.normalize)
     norm_high: jax.Array
 
 
@@ -179,9 +179,9 @@ def clipped_step(loss_fn, params, opt_state, optimizer, max_norm: float):
 def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     c, g = config, config.gail
     pairs = g.discriminator_input == "state_action"
-    demos = vdi.load_demonstrations(c, env, pairs=pairs)
+    demos = imitation.load_demonstrations(c, env, pairs=pairs)
     range_actor = networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation)
-    order, low, high = vdi.fit_state_space(c, env, demos.states, range_actor)
+    order, low, high = imitation.fit_state_space(c, env, demos.states, range_actor)
     order = tuple(int(i) for i in order)
     n = len(order)
     policy = GaussianPolicy(env.action_size, tuple(c.actor_hidden), c.activation, g.init_log_std)
@@ -197,7 +197,7 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     disc_batch = g.discriminator_batch or steps
 
     def norm(state: State, x):
-        return jnp.clip(vdi.normalize(x, order, state.norm_low, state.norm_high),
+        return jnp.clip(imitation.normalize(x, order, state.norm_low, state.norm_high),
                         -g.obs_clip, g.obs_clip)
 
     def disc_input(state: State, obs, action):
@@ -327,4 +327,4 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         losses=("ppo_loss", "discriminator_loss"),
         init=init, update=update, act=act, behaviour=behaviour,
         num_init_keys=2, num_update_keys=2,
-        evaluate=vdi.make_evaluate(order, raw_demos, demos.mean_return))
+        evaluate=imitation.make_evaluate(order, raw_demos, demos.mean_return))
