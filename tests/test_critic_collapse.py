@@ -7,7 +7,7 @@ import pytest
 from conftest import experiment
 
 from vdx import config as config_lib
-from vdx import networks, optim
+from vdx import networks, optim, train
 from vdx.agents import td3
 
 
@@ -71,7 +71,7 @@ def test_invalid_target_clip_is_one_line_naming_the_field(value):
     c = experiment("pointmass_her", "smoke")
     c.critic_target_clip = value
     with pytest.raises(config_lib.ConfigError, match="critic_target_clip") as e:
-        config_lib.validate(c)
+        train.validate(c)
     assert "\n" not in str(e.value)
 
 
@@ -79,7 +79,7 @@ def test_invalid_network_init_is_refused_with_the_choices():
     c = experiment("pointmass_her", "smoke")
     c.network_init = "xavier"
     with pytest.raises(config_lib.ConfigError, match="network_init.*flax, torch"):
-        config_lib.validate(c)
+        train.validate(c)
 
 
 # ---------------------------------------------------------------- the collapse mechanism

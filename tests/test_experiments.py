@@ -11,7 +11,7 @@ from conftest import REPO, run_cli
 
 from vdx import config as config_lib
 from vdx import logging as log_lib
-from vdx import checks, cli
+from vdx import checks, cli, train
 
 CONFIGS = sorted(os.path.relpath(p, REPO)
                  for p in glob.glob(os.path.join(REPO, "experiments", "*.py"))
@@ -48,7 +48,7 @@ SMOKE = [pytest.param(p, marks=_smoke_marks(p)) for p in CONFIGS]
 def test_config_loads_and_validates(path, variant):
     spec = os.path.join(REPO, path) + (f":{variant}" if variant else "")
     config, workdir, _ = cli.parse_args(["--config", spec])
-    config_lib.validate(config)
+    train.validate(config)
     assert config.name, f"{path} sets no config.name"
     assert workdir.startswith(os.path.join("runs", config.name) + os.sep)
     assert config.is_locked

@@ -152,7 +152,7 @@ def test_an_on_policy_learner_gets_the_train_steps_rollout(monkeypatch):
 
 def test_gail_declares_the_rollout_and_acts_with_its_own_gaussian():
     c = _experiment("pointmass_gail", "smoke")
-    config_lib.validate(c)
+    train.validate(c)
     trainer = train.make_train(c)
     learner = trainer.learner
     assert learner.uses_rollout and learner.behaviour is not None
@@ -184,7 +184,7 @@ def test_config_validation_names_the_field(field, value, accepted):
     c = _experiment("pointmass_gail")
     c.update_from_flattened_dict({field: value})
     with pytest.raises(config_lib.ConfigError) as e:
-        config_lib.validate(c)
+        train.validate(c)
     message = str(e.value)
     assert f"config.{field}=" in message and accepted in message and "\n" not in message
 
@@ -195,7 +195,7 @@ def test_gail_reaches_the_demonstrated_states_without_reward():
     0.016 from 100 iterations on; untrained 1.05-1.19."""
     c = _experiment("pointmass_gail")
     c.num_seeds = 3
-    config_lib.validate(c)
+    train.validate(c)
     trainer = train.make_train(c)
     state = train.init_seeds(trainer)
     evaluate = jax.jit(jax.vmap(trainer.evaluate))

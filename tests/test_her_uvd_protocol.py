@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import envs
-from vdx import buffers, config as config_lib, presets
+from vdx import buffers, config as config_lib, presets, train
 from vdx.agents import her, td3, uvd
 from vdx.agents.base import Transition
 
@@ -29,7 +29,7 @@ def _pointmass(learner, **settings):
             c[node][rest[0]] = value
         else:
             c[node] = value
-    config_lib.validate(c)
+    train.validate(c)
     return c, envs.make("PointMass")
 
 
@@ -191,5 +191,5 @@ def test_new_options_fail_in_one_line(field, value):
     c = presets.fetch("push", "her")
     c.update_from_flattened_dict({field: value})
     with pytest.raises(config_lib.ConfigError) as err:
-        config_lib.validate(c)
+        train.validate(c)
     assert f"config.{field}=" in str(err.value) and "\n" not in str(err.value)

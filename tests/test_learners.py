@@ -54,7 +54,7 @@ def test_a_new_learner_is_one_module_and_a_registry_entry(monkeypatch):
     c = config_lib.smoke(presets.pointmass("td3"))
     c.learner, c.num_seeds = "still", 2
     c.sweep.still_lr = [1e-2, 1e-7]  # its own hyper-parameter is sweepable per seed
-    config_lib.validate(c)
+    train.validate(c)
     trainer = train.make_train(c)
     assert trainer.diverged_loss_names == ("none", "still_loss", "parameters")
     initial_w = np.asarray(train.init_seeds(trainer).learner["w"])

@@ -9,7 +9,7 @@ import pytest
 
 from test_learning import train_and_evaluate
 from vdx import config as config_lib
-from vdx import flows, networks, precision, presets
+from vdx import flows, networks, precision, presets, train
 
 
 def _data():
@@ -86,7 +86,7 @@ def test_an_unknown_precision_is_a_one_line_config_error(field):
     c[field] = "fp8"
     with pytest.raises(config_lib.ConfigError, match=rf"config\.{field}='fp8' is invalid: "
                                                      r"accepted: .*global.*bf16"):
-        config_lib.validate(c)
+        train.validate(c)
 
 
 @pytest.mark.slow

@@ -70,7 +70,7 @@ def test_learning_rate_and_noise_are_sweepable_leaves():
     c.num_seeds = 3
     c.sweep.critic_lr = [1e-4, 1e-3, 1e-2]
     c.sweep.exploration_noise = [0.0, 0.1, 1.0]
-    vconfig.validate(c)
+    train.validate(c)
     trainer = train.make_train(c)
     state = train.init_seeds(trainer)
     np.testing.assert_allclose(state.hparams["critic_lr"], [1e-4, 1e-3, 1e-2], rtol=1e-6)

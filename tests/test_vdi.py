@@ -120,7 +120,7 @@ def _pointmass_vdi(**overrides):
         for p in parents:
             node = node[p]
         node[leaf] = v
-    config_lib.validate(c)
+    train.validate(c)
     return c
 
 
@@ -221,7 +221,7 @@ def test_config_validation_names_the_field(field, value, accepted):
     group, name = field.split(".")
     c[group][name] = value
     with pytest.raises(config_lib.ConfigError) as e:
-        config_lib.validate(c)
+        train.validate(c)
     assert f"config.{field}=" in str(e.value) and accepted in str(e.value)
 
 
@@ -248,7 +248,7 @@ def test_shipped_pointmass_demonstrations_are_the_scripted_path():
 def _train_and_evaluate(name: str, seeds: int) -> tuple[dict, dict]:
     c = _experiment(name)
     c.num_seeds = seeds
-    config_lib.validate(c)
+    train.validate(c)
     trainer = train.make_train(c)
     state = train.init_seeds(trainer)
     evaluate = jax.jit(jax.vmap(trainer.evaluate))

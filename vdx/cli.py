@@ -40,7 +40,7 @@
   killed process is taken over. Checkpoints are verified against their checksums on restore; a
   damaged one is moved aside with a warning and the previous one restored.
 
-Before anything compiles, the config is validated (`vdx.config.validate`: every range,
+Before anything compiles, the config is validated (`vdx.train.validate`: every range,
 including each `sweep` value against the field it sweeps, no nan; the env name and settings,
 the matmul precision, the devices) and the device memory of the seed-stacked TrainState (replay
 buffers x seeds, per device of the sweep) is computed exactly with `jax.eval_shape` and compared
@@ -90,7 +90,7 @@ import ml_collections
 from vdx import checks
 from vdx import config as config_lib
 from vdx import logging as log_lib
-from vdx import loop
+from vdx import loop, sharding
 
 FREE_FORM = ("sweep", "env_kwargs")  # config mappings that accept new keys on the command line
 USAGE = __doc__
@@ -451,7 +451,6 @@ def main(argv: list[str] | None = None, *, progress: bool | None = None) -> int:
         return list_configs()
     dry_run = "--dry-run" in argv
     if "--distributed" in argv:  # before anything starts JAX's backend
-        from vdx import sharding
         sharding.initialize_distributed()
     argv = [a for a in argv if a not in ("--dry-run", "--distributed")]
     try:

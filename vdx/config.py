@@ -1,9 +1,12 @@
-"""The one configuration schema of vdx (ml_collections), its defaults and its validation.
+"""The one configuration schema of vdx (ml_collections), its defaults and the checks of its fields.
 
 Experiment files in `experiments/` start from `base_config()` and override fields; the runner
-locks the result (a mistyped key fails with the nearest valid names) and calls `validate` before
-anything is compiled. Defaults are the authors' Fetch settings (reference protocol) where one
-exists.
+locks the result (a mistyped key fails with the nearest valid names) and calls
+`vdx.train.validate` before anything is compiled: the fields' checks here (`validate_fields`:
+types, ranges, `CHOICES`, no NaN), then the learner's own rules (its module's `validate`), the
+sweep's names and values (the trainer's) and, when the run places its seeds, the devices
+(`vdx.sharding.select`). This module is below the learners (they read `CHOICES`), so it knows
+no learner. Defaults are the authors' Fetch settings (reference protocol) where one exists.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import math
 
 import ml_collections
 
+from vdx.networks import ACTIVATIONS
 from vdx.precision import PRECISIONS
 
 # Every field with a fixed set of accepted values, and those values: the one list of each
@@ -216,11 +220,13 @@ class ConfigError(ValueError):
     """A configuration field with an impossible value; the message names field, value, accepted."""
 
 
-def _fail(field: str, value, accepted: str):
+def fail(field: str, value, accepted: str):
+    """Raises the ConfigError of `field`: 'config.FIELD=VALUE is invalid: ACCEPTED'."""
     raise ConfigError(f"config.{field}={value!r} is invalid: {accepted}")
 
 
-def _number(v) -> bool:
+def number(v) -> bool:
+    """A real number (bool is not one)."""
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
@@ -257,73 +263,43 @@ def _leaves(c, prefix=""):
 
 
 def _validate_runner(c: ml_collections.ConfigDict) -> None:
-    """No NaN anywhere; the `RANGES`; layer widths; activations; devices; and every sweep value
-    within the range of the field it sweeps (checked by validating the config with that value)."""
+    """No NaN anywhere; the `RANGES`; layer widths; activations."""
     for path, value in _leaves(c):
         if path.startswith("sweep."):
-            continue  # per value, below
+            continue  # per value: vdx.train.validate
         values = value if isinstance(value, (list, tuple)) else (value,)
         if any(isinstance(v, float) and math.isnan(v) for v in values):
-            _fail(path, value, "accepted: a number (nan is never a valid setting)")
+            fail(path, value, "accepted: a number (nan is never a valid setting)")
         if path.endswith("_hidden") and not (
                 isinstance(value, (list, tuple))
                 and all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in value)):
-            _fail(path, value, "accepted: a tuple of positive layer widths, e.g. (400, 400)")
+            fail(path, value, "accepted: a tuple of positive layer widths, e.g. (400, 400)")
     for path, (test, accepted) in RANGES.items():
         value = _get(c, path)
-        if not _number(value) or not test(value):
-            _fail(path, value, f"accepted: {accepted}")
+        if not number(value) or not test(value):
+            fail(path, value, f"accepted: {accepted}")
     clip = c.critic_target_clip
     if not (isinstance(clip, (list, tuple)) and (len(clip) == 0 or (
-            len(clip) == 2 and all(_number(v) and math.isfinite(v) for v in clip)
+            len(clip) == 2 and all(number(v) and math.isfinite(v) for v in clip)
             and clip[0] < clip[1]))):
-        _fail("critic_target_clip", clip, "accepted: () (no clipping) or (low, high) with "
-                                          "finite low < high, e.g. (-50.0, 0.0)")
-    from vdx.networks import ACTIVATIONS
+        fail("critic_target_clip", clip, "accepted: () (no clipping) or (low, high) with "
+                                         "finite low < high, e.g. (-50.0, 0.0)")
     if c.activation not in ACTIVATIONS:
-        _fail("activation", c.activation,
-              f"accepted: {', '.join(ACTIVATIONS)}{nearest(str(c.activation), ACTIVATIONS)}")
+        fail("activation", c.activation,
+             f"accepted: {', '.join(ACTIVATIONS)}{nearest(str(c.activation), ACTIVATIONS)}")
     if c.min_replay_size > c.replay_size:
-        _fail("min_replay_size", c.min_replay_size,
-              f"accepted: at most replay_size={c.replay_size} (training starts once the buffer "
-              f"holds this many transitions)")
-    from vdx import sharding  # the one parser of `devices` (which devices exist: sharding.select)
-    try:
-        sharding.parse_devices(c.devices)
-    except ValueError:
-        _fail("devices", c.devices, f"accepted: {sharding.DEVICES_ACCEPTED}")
-    if not c.sweep:
-        return
-    from vdx.train import hyperparameter_fields
-    fields = hyperparameter_fields(c.learner)
-    for name, values in c.sweep.items():
-        for i, v in enumerate(values):
-            if not _number(v):
-                _fail(f"sweep.{name}", list(values), "accepted: a list of numbers, one per seed")
-            single = ml_collections.ConfigDict(c.to_dict())
-            single.sweep = ml_collections.ConfigDict()
-            node, leaf = single, fields[name].split(".")
-            for part in leaf[:-1]:
-                node = node[part]
-            old = node[leaf[-1]]
-            node[leaf[-1]] = int(v) if isinstance(old, int) and float(v).is_integer() else v
-            try:
-                validate(single)
-            except ConfigError as e:
-                why = str(e).split(" is invalid: ", 1)[-1]
-                raise ConfigError(f"config.sweep.{name}[{i}]={v!r} is invalid: {why} (as "
-                                  f"config.{fields[name]}, the field it sweeps)") from None
+        fail("min_replay_size", c.min_replay_size,
+             f"accepted: at most replay_size={c.replay_size} (training starts once the buffer "
+             f"holds this many transitions)")
 
 
-def validate(c: ml_collections.ConfigDict) -> None:
-    """Checks every field that can be checked without compiling; raises ConfigError."""
-    from vdx.agents import LEARNERS  # the registry (imported here: agents import this module)
-    if c.learner not in LEARNERS:
-        _fail("learner", c.learner, f"accepted: {', '.join(LEARNERS)}{nearest(c.learner, LEARNERS)}")
+def validate_fields(c: ml_collections.ConfigDict) -> None:
+    """Checks every field on its own terms (types, ranges, `CHOICES`, no NaN), whatever the
+    learner; raises ConfigError. The whole validation of a config is `vdx.train.validate`."""
     for field, accepted in CHOICES.items():
         value = c[field] if "." not in field else c[field.split(".")[0]][field.split(".")[1]]
         if value not in accepted:
-            _fail(field, value, f"accepted: {', '.join(repr(a) if not a else a for a in accepted)}"
+            fail(field, value, f"accepted: {', '.join(repr(a) if not a else a for a in accepted)}"
                                 f"{nearest(str(value), accepted)}")
     for field in ("num_seeds", "num_envs", "env_steps_per_train_step", "updates_per_train_step",
                   "update_unroll",
@@ -332,129 +308,98 @@ def validate(c: ml_collections.ConfigDict) -> None:
                   "eval_episodes", "keep_checkpoints", "uvd.density_window", "uvd.flow_layers"):
         value = c[field] if "." not in field else c[field.split(".")[0]][field.split(".")[1]]
         if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
-            _fail(field, value, "accepted: a positive integer")
+            fail(field, value, "accepted: a positive integer")
     for field in ("min_replay_size", "actor_burnin", "random_action_steps", "checkpoint_every",
                   "uvd.sequence_length", "uvd.flow_target_period", "demos.offset",
                   "vdi.sequence_length", "vdi.density_burnin", "vdi.target_early_updates",
                   "vdi.exploration_decay_updates", "vdi.normalization_rollouts"):
         value = c[field] if "." not in field else c[field.split(".")[0]][field.split(".")[1]]
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-            _fail(field, value, "accepted: an integer >= 0")
+            fail(field, value, "accepted: an integer >= 0")
     if c.uvd.flow_target_period < 1:
-        _fail("uvd.flow_target_period", c.uvd.flow_target_period, "accepted: an integer >= 1")
+        fail("uvd.flow_target_period", c.uvd.flow_target_period, "accepted: an integer >= 1")
     if not 0.0 < c.gamma < 1.0:
-        _fail("gamma", c.gamma, "accepted: a number in (0, 1)")
+        fail("gamma", c.gamma, "accepted: a number in (0, 1)")
     if not 0.0 < c.tau <= 1.0:
-        _fail("tau", c.tau, "accepted: a number in (0, 1]")
+        fail("tau", c.tau, "accepted: a number in (0, 1]")
     for field in ("actor_lr", "critic_lr"):
         if not c[field] > 0:
-            _fail(field, c[field], "accepted: a positive number")
+            fail(field, c[field], "accepted: a positive number")
     if not c.uvd.flow_lr > 0:
-        _fail("uvd.flow_lr", c.uvd.flow_lr, "accepted: a positive number")
+        fail("uvd.flow_lr", c.uvd.flow_lr, "accepted: a positive number")
     if c.exploration_noise < 0:
-        _fail("exploration_noise", c.exploration_noise, "accepted: a number >= 0")
+        fail("exploration_noise", c.exploration_noise, "accepted: a number >= 0")
     if c.replay_size < c.num_envs:
-        _fail("replay_size", c.replay_size, f"accepted: at least num_envs={c.num_envs}")
-    if c.learner == "uvd" and c.uvd.density_window > c.replay_size:  # (a view of uvd's buffer)
-        _fail("uvd.density_window", c.uvd.density_window,
-              f"accepted: at most replay_size={c.replay_size} (the window is a view of the buffer)")
+        fail("replay_size", c.replay_size, f"accepted: at least num_envs={c.num_envs}")
     if c.batch_size > max(c.min_replay_size, 1):
-        _fail("batch_size", c.batch_size,
-              f"accepted: at most min_replay_size={c.min_replay_size} (the warm-up must hold a batch)")
+        fail("batch_size", c.batch_size,
+             f"accepted: at most min_replay_size={c.min_replay_size} (the warm-up must hold a batch)")
     if not 0.0 <= c.her.relabel_probability <= 1.0:
-        _fail("her.relabel_probability", c.her.relabel_probability, "accepted: a number in [0, 1]")
+        fail("her.relabel_probability", c.her.relabel_probability, "accepted: a number in [0, 1]")
     if not 0.0 <= c.uvd.temporal_smoothing < 1.0:
-        _fail("uvd.temporal_smoothing", c.uvd.temporal_smoothing, "accepted: a number in [0, 1)")
+        fail("uvd.temporal_smoothing", c.uvd.temporal_smoothing, "accepted: a number in [0, 1)")
     if c.uvd.spatial_smoothing < 0:
-        _fail("uvd.spatial_smoothing", c.uvd.spatial_smoothing, "accepted: a number >= 0")
+        fail("uvd.spatial_smoothing", c.uvd.spatial_smoothing, "accepted: a number >= 0")
     _validate_imitation(c)
     _validate_gail(c)
-    from vdx.train import hyperparameter_fields
-    sweepable = tuple(hyperparameter_fields(c.learner))
-    for name, values in c.sweep.items():
-        if name not in sweepable:
-            _fail(f"sweep.{name}", values, f"accepted names for learner {c.learner}: "
-                                           f"{', '.join(sweepable)}{nearest(name, sweepable)}")
-        if len(values) != c.num_seeds:
-            _fail(f"sweep.{name}", values, f"accepted: a list of num_seeds={c.num_seeds} numbers")
     _validate_runner(c)
 
 
 def _validate_imitation(c: ml_collections.ConfigDict) -> None:
-    """The `demos` and `vdi` groups (the file itself is read by the learner, before compiling)."""
+    """The `demos` and `vdi` groups (the file itself is read by the learner, before compiling;
+    the window's bound for learner vdi: `vdi.validate`)."""
     d, v = c.demos, c.vdi
     if not isinstance(d.path, str):
-        _fail("demos.path", d.path, "accepted: a path to a .npz demonstration file, or ''")
+        fail("demos.path", d.path, "accepted: a path to a .npz demonstration file, or ''")
     trajectories = d.trajectories
     if (not isinstance(trajectories, (tuple, list))
             or not all(isinstance(b, int) and not isinstance(b, bool) and b >= 0
                        for b in trajectories)):
-        _fail("demos.trajectories", trajectories,
-              "accepted: a tuple of trajectory indices >= 0, () = all")
+        fail("demos.trajectories", trajectories,
+             "accepted: a tuple of trajectory indices >= 0, () = all")
     if not isinstance(d.every, int) or isinstance(d.every, bool) or d.every < 1:
-        _fail("demos.every", d.every, "accepted: an integer >= 1")
+        fail("demos.every", d.every, "accepted: an integer >= 1")
     for field in ("vdi.flow_layers", "vdi.density_window", "vdi.target_period",
                   "vdi.target_period_early", "vdi.critic_target_period"):
         value = v[field.split(".")[1]]
         if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
-            _fail(field, value, "accepted: a positive integer")
-    if c.learner == "vdi" and v.density_window > c.replay_size:  # (a view of vdi's buffer)
-        _fail("vdi.density_window", v.density_window,
-              f"accepted: at most replay_size={c.replay_size} (the window is a view of the buffer)")
+            fail(field, value, "accepted: a positive integer")
     for field in ("flow_lr", "critic_output_divisor", "density_factor"):
         if not v[field] > 0:
-            _fail(f"vdi.{field}", v[field], "accepted: a positive number")
+            fail(f"vdi.{field}", v[field], "accepted: a positive number")
     for field in ("flow_weight_decay", "spatial_smoothing", "exploration_decay_noise"):
         if not v[field] >= 0:
-            _fail(f"vdi.{field}", v[field], "accepted: a number >= 0")
+            fail(f"vdi.{field}", v[field], "accepted: a number >= 0")
     if not 0.0 <= v.temporal_smoothing < 1.0:
-        _fail("vdi.temporal_smoothing", v.temporal_smoothing, "accepted: a number in [0, 1)")
+        fail("vdi.temporal_smoothing", v.temporal_smoothing, "accepted: a number in [0, 1)")
     if not all(isinstance(h, int) and h > 0 for h in v.flow_hidden):
-        _fail("vdi.flow_hidden", v.flow_hidden, "accepted: a tuple of positive layer widths")
+        fail("vdi.flow_hidden", v.flow_hidden, "accepted: a tuple of positive layer widths")
 
 
 def _validate_gail(c: ml_collections.ConfigDict) -> None:
-    """The `gail` group, and for learner gail the rollout's split into PPO minibatches."""
+    """The `gail` group (for learner gail the rollout's split into PPO minibatches:
+    `gail.validate`)."""
     g = c.gail
     for field in ("discriminator_steps", "epochs"):
         if not isinstance(g[field], int) or isinstance(g[field], bool) or g[field] <= 0:
-            _fail(f"gail.{field}", g[field], "accepted: a positive integer")
+            fail(f"gail.{field}", g[field], "accepted: a positive integer")
     if not isinstance(g.discriminator_batch, int) or g.discriminator_batch < 0:
-        _fail("gail.discriminator_batch", g.discriminator_batch,
-              "accepted: an integer >= 0 (0 = the whole rollout)")
+        fail("gail.discriminator_batch", g.discriminator_batch,
+             "accepted: an integer >= 0 (0 = the whole rollout)")
     for field in ("discriminator_lr", "clip", "obs_clip"):
-        if not (_number(g[field]) and 0 < g[field] < math.inf):
-            _fail(f"gail.{field}", g[field], "accepted: a finite positive number")
+        if not (number(g[field]) and 0 < g[field] < math.inf):
+            fail(f"gail.{field}", g[field], "accepted: a finite positive number")
     for field in ("discriminator_entropy", "gradient_penalty", "value_coef", "entropy_coef",
                   "max_grad_norm"):
-        if not (_number(g[field]) and 0 <= g[field] < math.inf):
-            _fail(f"gail.{field}", g[field], "accepted: a finite number >= 0")
-    if not (_number(g.gae_lambda) and 0.0 <= g.gae_lambda <= 1.0):
-        _fail("gail.gae_lambda", g.gae_lambda, "accepted: a number in [0, 1]")
-    if not (_number(g.init_log_std) and abs(g.init_log_std) < math.inf):
-        _fail("gail.init_log_std", g.init_log_std, "accepted: a finite number")
-    from vdx.networks import ACTIVATIONS
+        if not (number(g[field]) and 0 <= g[field] < math.inf):
+            fail(f"gail.{field}", g[field], "accepted: a finite number >= 0")
+    if not (number(g.gae_lambda) and 0.0 <= g.gae_lambda <= 1.0):
+        fail("gail.gae_lambda", g.gae_lambda, "accepted: a number in [0, 1]")
+    if not (number(g.init_log_std) and abs(g.init_log_std) < math.inf):
+        fail("gail.init_log_std", g.init_log_std, "accepted: a finite number")
     if g.discriminator_activation not in ACTIVATIONS:
-        _fail("gail.discriminator_activation", g.discriminator_activation,
-              f"accepted: {', '.join(ACTIVATIONS)}")
-    if c.learner != "gail":
-        return
-    steps = c.num_envs * c.env_steps_per_train_step
-    if steps % c.batch_size:
-        _fail("batch_size", c.batch_size,
-              f"accepted for learner gail: a divisor of num_envs * env_steps_per_train_step = "
-              f"{steps} (the PPO minibatch of the rollout)")
-    if c.updates_per_train_step != 1:
-        _fail("updates_per_train_step", c.updates_per_train_step,
-              "accepted for learner gail: 1 (one update is one GAIL iteration over the rollout; "
-              "passes: gail.epochs)")
-    if c.min_replay_size > steps:
-        _fail("min_replay_size", c.min_replay_size,
-              f"accepted for learner gail: at most num_envs * env_steps_per_train_step = {steps} "
-              f"(every train step's rollout is learned from)")
-    if c.random_action_steps:
-        _fail("random_action_steps", c.random_action_steps,
-              "accepted for learner gail: 0 (the policy's own samples are its behaviour)")
+        fail("gail.discriminator_activation", g.discriminator_activation,
+             f"accepted: {', '.join(ACTIVATIONS)}")
 
 
 VARIANTS = ("", "smoke")

@@ -27,6 +27,8 @@ from typing import Iterable
 
 import numpy as np
 
+from vdx.checkpoint import config_to_dict
+
 METRICS_FILE = "metrics.jsonl"
 CONFIG_FILE = "config.json"
 LOCK_FILE = "vdx.lock"
@@ -94,7 +96,6 @@ def truncate_lines(path: str, keep: int) -> int:
 
 
 def write_config(workdir: str, config) -> None:
-    from vdx.checkpoint import config_to_dict
     tmp = os.path.join(workdir, CONFIG_FILE + ".tmp")
     with open(tmp, "w") as f:
         json.dump(config_to_dict(config), f, indent=2, sort_keys=True)
@@ -123,7 +124,6 @@ def _flat(d: dict, prefix: str = "") -> dict:
 
 def config_overrides(saved, current) -> dict:
     """field -> value of `current` for every field whose value differs from `saved`."""
-    from vdx.checkpoint import config_to_dict
     before, after = _flat(config_to_dict(saved)), _flat(config_to_dict(current))
     return {k: v for k, v in after.items() if before.get(k, object()) != v}
 
@@ -361,7 +361,6 @@ def _start_wandb(workdir: str, config, console):
         console("warning: config.wandb is set but wandb is not installed; logging without it")
         return None
     import wandb
-    from vdx.checkpoint import config_to_dict
     id_file = os.path.join(workdir, "wandb_id")
     if os.path.exists(id_file):
         with open(id_file) as f:

@@ -79,7 +79,7 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
 
     # ---- everything that can fail without compiling
     try:
-        config_lib.validate(config)
+        train.validate(config)
     except config_lib.ConfigError as e:
         raise checks.RunError(str(e)) from None
     try:

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vdx import logging as log_lib
+from vdx.checkpoint import config_to_dict
 
 DEFAULT_METRICS = ("eval_success_any", "eval_return")
 LABELS = {"eval_success_any": "success rate (goal reached at any step)",
@@ -196,7 +197,6 @@ def _differences(run_dirs: list[str]) -> list[str]:
     flats = []
     for d in run_dirs:
         try:
-            from vdx.checkpoint import config_to_dict
             flats.append(log_lib._flat(config_to_dict(log_lib.read_config(d))))
         except (OSError, ValueError):
             flats.append(None)

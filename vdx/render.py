@@ -23,6 +23,10 @@ import sys
 import jax
 import numpy as np
 
+from vdx import checkpoint as ckpt_lib
+from vdx import checks, loop, train
+from vdx import logging as log_lib
+
 STRIP_ENVS = ("CliffWalk",)
 
 
@@ -34,7 +38,6 @@ def rollout(config, step: int, policy, env, seed_index: int = 0, num_seeds: int 
             max_steps: int | None = None):
     """Frames (list of HxWx3 uint8) and (return, success_any, success_final) of one episode of
     `policy(obs, goal) -> action` (e.g. `vdx.train.seed_policy`)."""
-    from vdx import loop
     keys = loop.eval_keys(config, step, num_seeds or config.num_seeds)
     reset_key = jax.random.split(keys[seed_index], config.eval_episodes)[0]
     state = jax.jit(env.reset)(reset_key)
@@ -125,10 +128,6 @@ def output_kind(out: str | None) -> str | None:
 
 def render_run(run_dir: str, out: str | None = None, seed_index: int = 0, fps: int = 25,
                log=print, max_steps: int | None = None) -> str:
-    from vdx import checkpoint as ckpt_lib
-    from vdx import checks, train
-    from vdx import logging as log_lib
-
     kind = output_kind(out)
 
     if not os.path.isfile(os.path.join(run_dir, log_lib.CONFIG_FILE)):

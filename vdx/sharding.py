@@ -32,6 +32,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vdx import train
+from vdx.config import ConfigError
+
 AXIS = "seeds"
 DEVICES_ACCEPTED = ('"all" (every local device), a count 1..N of local devices, or a list of '
                     'local device ids, e.g. "0,2"')
@@ -90,7 +93,6 @@ def parse_devices(value) -> str | int | tuple[int, ...]:
 
 
 def _fail(value, why: str):
-    from vdx.config import ConfigError
     raise ConfigError(f"config.devices={value!r} is invalid: {why}accepted: {DEVICES_ACCEPTED}")
 
 
@@ -165,7 +167,6 @@ def init_seeds(trainer, layout: Layout):
     """`train.init_seeds(trainer)` on the devices of `layout`: seed i's key and hyper-parameters
     as there (`train.seed_keys`, `train.stacked_hparams`), every seed initialised on the device
     that owns it, the dummy seeds frozen."""
-    from vdx import train
     c = trainer.config
     keys, hparams = put(pad((train.seed_keys(c), train.stacked_hparams(c)), layout), layout)
     state = jax.jit(jax.vmap(trainer.init), out_shardings=layout.sharding)(keys, hparams)
@@ -175,7 +176,6 @@ def init_seeds(trainer, layout: Layout):
 def abstract_state(trainer, layout: Layout):
     """`jax.eval_shape` of `init_seeds(trainer, layout)`: (padded, ...) leaves with the seed
     sharding (what a checkpoint is restored into)."""
-    from vdx import train
     shapes = jax.eval_shape(lambda: train.init_seeds(trainer))
     return jax.tree.map(lambda x: jax.ShapeDtypeStruct((layout.padded, *x.shape[1:]), x.dtype,
                                                        sharding=layout.sharding), shapes)

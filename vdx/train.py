@@ -38,6 +38,7 @@ from flax import struct
 
 import envs
 from vdx import agents, buffers
+from vdx import config as config_lib
 from vdx.agents.base import Learner, Rollout, Transition
 
 # Sweepable hyper-parameters the trainer itself owns (name -> config field of the default).
@@ -47,6 +48,46 @@ TRAINER_HYPERPARAMETERS = {"exploration_noise": "exploration_noise"}
 def hyperparameter_fields(learner_name: str) -> dict[str, str]:
     """Every sweepable name of `learner_name` -> the config field holding its default."""
     return {**agents.LEARNERS[learner_name].HYPERPARAMETERS, **TRAINER_HYPERPARAMETERS}
+
+
+def validate(config: ml_collections.ConfigDict) -> None:
+    """The validation of a config before anything compiles; ConfigError (one line). Each layer
+    checks its own: every field on its own terms (`config.validate_fields`), the learner is
+    registered and its module's rules hold (`agents.validate`), and the sweep (the trainer's):
+    names the learner's or the trainer's hyper-parameters, one number per seed, each valid as
+    the field it sweeps (the config validated with that value). The devices are checked where
+    the run places its seeds (`vdx.sharding.select`)."""
+    c = config
+    config_lib.validate_fields(c)
+    agents.validate(c)
+    fields = hyperparameter_fields(c.learner)
+    for name, values in c.sweep.items():
+        if name not in fields:
+            config_lib.fail(f"sweep.{name}", values,
+                            f"accepted names for learner {c.learner}: {', '.join(fields)}"
+                            f"{config_lib.nearest(name, fields)}")
+        if len(values) != c.num_seeds:
+            config_lib.fail(f"sweep.{name}", values,
+                            f"accepted: a list of num_seeds={c.num_seeds} numbers")
+    for name, values in c.sweep.items():
+        for i, v in enumerate(values):
+            if not config_lib.number(v):
+                config_lib.fail(f"sweep.{name}", list(values),
+                                "accepted: a list of numbers, one per seed")
+            single = ml_collections.ConfigDict(c.to_dict())
+            single.sweep = ml_collections.ConfigDict()
+            node, leaf = single, fields[name].split(".")
+            for part in leaf[:-1]:
+                node = node[part]
+            old = node[leaf[-1]]
+            node[leaf[-1]] = int(v) if isinstance(old, int) and float(v).is_integer() else v
+            try:
+                validate(single)
+            except config_lib.ConfigError as e:
+                why = str(e).split(" is invalid: ", 1)[-1]
+                raise config_lib.ConfigError(f"config.sweep.{name}[{i}]={v!r} is invalid: {why} "
+                                             f"(as config.{fields[name]}, the field it sweeps)"
+                                             ) from None
 
 
 @struct.dataclass

@@ -49,6 +49,7 @@ import optax
 from flax import struct
 
 import envs
+from vdx import config as config_lib
 from vdx import networks, optim
 from vdx.agents import imitation
 from vdx.agents.base import Learner, Rollout, Sample
@@ -176,6 +177,29 @@ def clipped_step(loss_fn, params, opt_state, optimizer, max_norm: float):
 
 
 # ================================================================================ the learner
+def validate(config: ml_collections.ConfigDict) -> None:
+    """GAIL's rules beyond the fields' own (`vdx.train.validate` calls it): the rollout splits
+    into PPO minibatches, one update per train step, learns from every step; ConfigError."""
+    c = config
+    steps = c.num_envs * c.env_steps_per_train_step
+    if steps % c.batch_size:
+        config_lib.fail("batch_size", c.batch_size,
+                        f"accepted for learner gail: a divisor of num_envs * "
+                        f"env_steps_per_train_step = {steps} (the PPO minibatch of the rollout)")
+    if c.updates_per_train_step != 1:
+        config_lib.fail("updates_per_train_step", c.updates_per_train_step,
+                        "accepted for learner gail: 1 (one update is one GAIL iteration over "
+                        "the rollout; passes: gail.epochs)")
+    if c.min_replay_size > steps:
+        config_lib.fail("min_replay_size", c.min_replay_size,
+                        f"accepted for learner gail: at most num_envs * env_steps_per_train_step "
+                        f"= {steps} (every train step's rollout is learned from)")
+    if c.random_action_steps:
+        config_lib.fail("random_action_steps", c.random_action_steps,
+                        "accepted for learner gail: 0 (the policy's own samples are its "
+                        "behaviour)")
+
+
 def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     c, g = config, config.gail
     pairs = g.discriminator_input == "state_action"

@@ -37,6 +37,7 @@ import ml_collections
 from flax import struct
 
 import envs
+from vdx import config as config_lib
 from vdx import flows, optim
 from vdx.agents import td3
 from vdx.agents.base import Learner, Sample
@@ -85,6 +86,15 @@ class State:
     flow: flows.FlowParams  # F(x | s, a), trained on the recent window
     target_flow: flows.FlowParams  # F', the frozen copy used in the critic's target
     flow_opt: Any  # optimiser state of the flow
+
+
+def validate(config: ml_collections.ConfigDict) -> None:
+    """UVD's rule beyond the fields' own (`vdx.train.validate` calls it): the density window is
+    a view of the replay buffer, so at most replay_size; ConfigError."""
+    if config.uvd.density_window > config.replay_size:
+        config_lib.fail("uvd.density_window", config.uvd.density_window,
+                        f"accepted: at most replay_size={config.replay_size} (the window is a "
+                        f"view of the buffer)")
 
 
 def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:

@@ -60,6 +60,7 @@ import optax
 from flax import struct
 
 import envs
+from vdx import config as config_lib
 from vdx import flows, networks, optim
 from vdx import precision as precision_lib
 from vdx.agents.base import Learner, Sample
@@ -172,6 +173,15 @@ def refresh_period(update_index: jax.Array, v: ml_collections.ConfigDict) -> jax
 
 
 # ================================================================================ the learner
+def validate(config: ml_collections.ConfigDict) -> None:
+    """VDI's rule beyond the fields' own (`vdx.train.validate` calls it): the flows' window is a
+    view of the replay buffer, so at most replay_size; ConfigError."""
+    if config.vdi.density_window > config.replay_size:
+        config_lib.fail("vdi.density_window", config.vdi.density_window,
+                        f"accepted: at most replay_size={config.replay_size} (the window is a "
+                        f"view of the buffer)")
+
+
 def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     c, v = config, config.vdi
     demos = load_demonstrations(c, env)
