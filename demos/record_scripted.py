@@ -3,8 +3,8 @@ imitation task, and short recordings for the locomotion VDI configs' smoke varia
 
     JAX_PLATFORMS=cpu python demos/record_scripted.py [pointmass] [halfcheetah] [humanoid]
 
-Each file is written by `vdx.demos.record` + `save` from a deterministic state-feedback policy;
-`source` says so. The real HalfCheetah / Humanoid demonstrations come from trained experts
+Each file is written by `vdx.demos.record` + `vdx.demofile.save` from a deterministic
+state-feedback policy; `source` says so. The real HalfCheetah / Humanoid demonstrations come from trained experts
 (`python -m vdx.demos record --expert RUN_DIR ...`).
 """
 from __future__ import annotations
@@ -19,6 +19,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 import envs  # noqa: E402
+from vdx import demofile as F  # noqa: E402
 from vdx import demos as D  # noqa: E402
 from vdx import presets  # noqa: E402
 
@@ -42,7 +43,7 @@ FILES = {
 }
 
 
-def record(name: str) -> D.Demonstrations:
+def record(name: str) -> F.Demonstrations:
     env_name, kwargs, _, steps = FILES[name]
     env = envs.make(env_name, **kwargs)
     policy = (pointmass_path_policy if name == "pointmass" else
@@ -58,7 +59,7 @@ def main(names):
     for name in names or FILES:
         out = os.path.join(HERE, FILES[name][2])
         demos = record(name)
-        D.save(demos, out)
+        F.save(demos, out)
         print(f"wrote {out}: {demos.num_trajectories} trajectory, {int(demos.lengths[0])} steps")
 
 

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from vdx import brax_ppo, demos
+from vdx import brax_ppo, demofile, demos
 
 ENV_KWARGS = {"episode_length": 5}
 
@@ -54,7 +54,7 @@ def test_demos_record_takes_a_brax_ppo_run_and_the_file_round_trips(tmp_path):
     policy = _fake_run(tmp_path, env)
     out = str(tmp_path / "demos.npz")
     assert demos.main(["record", "--expert", str(tmp_path), "--episodes", "2", "--out", out]) == 0
-    d = demos.load(out)  # the loader's validation, the env checked against the file
+    d = demofile.load(out)  # the loader's validation, the env checked against the file
     assert d.env_name == "HalfCheetah" and d.env_kwargs == ENV_KWARGS
     assert d.num_trajectories == 2 and list(d.lengths) == [5, 5]
     assert "brax PPO run" in d.source and "env steps 4096" in d.source

@@ -1,4 +1,5 @@
-"""Demonstration files (vdx/demos.py): record, round trip, validation, info, selection, CLI.
+"""Demonstration files (vdx/demofile.py: format, round trip, validation, selection; vdx/demos.py:
+record, info, CLI).
 
 A fake 2-D point env with the locomotion envs' physics hooks (`physics`, `observe`, `nq`, `nv`,
 `previous_action`) stands in for MJX in most tests; one test records from a PointMass run
@@ -18,6 +19,7 @@ import pytest
 
 import envs
 from envs.core import Env, State, make_state
+from vdx import demofile as F
 from vdx import demos as D
 
 
@@ -97,7 +99,7 @@ def recorded():
 
 @pytest.fixture
 def saved(recorded, tmp_path):
-    return D.save(recorded, tmp_path / "demos.npz")
+    return F.save(recorded, tmp_path / "demos.npz")
 
 
 def one_line_error(excinfo) -> str:
@@ -146,7 +148,7 @@ def test_record_is_deterministic_and_independent_of_chunking(recorded):
     seen = []
     chunked = D.record(env, push_right, 5, jax.random.key(0), chunk_size=2,
                        progress=lambda done, total: seen.append((done, total)), **kwargs)
-    assert D.equal(dataclasses.replace(chunked, created=recorded.created), recorded)
+    assert F.equal(dataclasses.replace(chunked, created=recorded.created), recorded)
     assert seen == [(2, 5), (4, 5), (5, 5)]
     other = D.record(env, push_right, 5, jax.random.key(1), **kwargs)
     assert not np.array_equal(other.obs, recorded.obs)
@@ -162,18 +164,18 @@ def test_record_max_steps_cuts_episodes():
 
 # ================================================================================ round trip
 def test_save_load_bit_identical(recorded, saved):
-    loaded = D.load(saved)
-    assert D.equal(loaded, recorded)
-    for field in D.ARRAY_FIELDS:
+    loaded = F.load(saved)
+    assert F.equal(loaded, recorded)
+    for field in F.ARRAY_FIELDS:
         a, b = getattr(loaded, field), getattr(recorded, field)
         assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), field
     assert loaded.env_name == "FakePoint" and loaded.env_kwargs == {"episode_length": 12,
                                                                     "bound": 0.6}
-    assert loaded.source == "test push_right" and loaded.format_version == D.FORMAT_VERSION
+    assert loaded.source == "test push_right" and loaded.format_version == F.FORMAT_VERSION
     assert loaded.path == str(saved)
     # saving what was loaded writes the same content again
-    again = D.load(D.save(loaded, os.path.join(os.path.dirname(saved), "again.npz")))
-    assert D.equal(again, recorded)
+    again = F.load(F.save(loaded, os.path.join(os.path.dirname(saved), "again.npz")))
+    assert F.equal(again, recorded)
     assert not [f for f in os.listdir(os.path.dirname(saved)) if ".tmp-" in f]
 
 
@@ -211,7 +213,7 @@ def _drop(field):
 # (case, edit of the saved fields, fragments the one-line error must contain)
 MALFORMED = [
     *[(f"missing_{f}", _drop(f), [f"missing field '{f}'", "accepted"])
-      for f in D.ARRAY_FIELDS + D.META_FIELDS],
+      for f in F.ARRAY_FIELDS + F.META_FIELDS],
     ("missing_format_version", _drop("format_version"), ["'format_version'", "accepted: 1"]),
     ("not_demonstrations", _drop("format"), ["not a vdx demonstration file", "'format'"]),
     ("wrong_format", _set("format", np.array("gail")), ["'format'='gail'", "accepted"]),
@@ -261,8 +263,8 @@ def test_malformed_file_gives_one_line_error(saved, tmp_path, case, edit, fragme
     raw = _raw(saved)
     edit(raw)
     path = _write(tmp_path / f"{case}.npz", raw)
-    with pytest.raises(D.DemoError) as excinfo:
-        D.load(path)
+    with pytest.raises(F.DemoError) as excinfo:
+        F.load(path)
     message = one_line_error(excinfo)
     assert message.startswith(f"{path}: "), message
     for fragment in fragments:
@@ -291,8 +293,8 @@ def test_unreadable_files_give_one_line_errors(saved, tmp_path):
     cases[str(tmp_path / "absent.npz")] = "no such file"
     cases[str(tmp_path)] = "is a directory"
     for path, fragment in cases.items():
-        with pytest.raises(D.DemoError) as excinfo:
-            D.load(path)
+        with pytest.raises(F.DemoError) as excinfo:
+            F.load(path)
         message = one_line_error(excinfo)
         assert message.startswith(f"{path}: ") and fragment in message, message
         assert "accepted" in message, message
@@ -302,31 +304,31 @@ def test_float64_accepted_and_converted(saved, tmp_path):
     raw = _raw(saved)
     raw["obs"] = raw["obs"].astype(np.float64)
     raw["lengths"] = raw["lengths"].astype(np.int64)
-    loaded = D.load(_write(tmp_path / "f64.npz", raw))
+    loaded = F.load(_write(tmp_path / "f64.npz", raw))
     assert loaded.obs.dtype == np.float32 and loaded.lengths.dtype == np.int32
     np.testing.assert_array_equal(loaded.obs, _raw(saved)["obs"])
 
 
 def test_save_refuses_malformed_demonstrations(recorded, tmp_path):
     bad = dataclasses.replace(recorded, lengths=recorded.lengths + 100)
-    with pytest.raises(D.DemoError, match="lengths"):
-        D.save(bad, tmp_path / "bad.npz")
+    with pytest.raises(F.DemoError, match="lengths"):
+        F.save(bad, tmp_path / "bad.npz")
     assert not os.listdir(tmp_path)
 
 
 def test_subset_and_filter_returns(recorded):
     best = int(np.argmax(recorded.returns))
-    kept = D.filter_returns(recorded, float(recorded.returns[best]))
+    kept = F.filter_returns(recorded, float(recorded.returns[best]))
     assert kept.num_trajectories == 1 and kept.max_length == recorded.max_length
     np.testing.assert_array_equal(kept.obs[0], recorded.obs[best])
     np.testing.assert_array_equal(kept.qpos[0], recorded.qpos[best])
-    reordered = D.subset(recorded, [3, 1])
+    reordered = F.subset(recorded, [3, 1])
     np.testing.assert_array_equal(reordered.lengths, recorded.lengths[[3, 1]])
-    with pytest.raises(D.DemoError) as excinfo:
-        D.filter_returns(recorded, 1.0)
+    with pytest.raises(F.DemoError) as excinfo:
+        F.filter_returns(recorded, 1.0)
     assert "min_return=1 keeps no trajectory" in one_line_error(excinfo)
-    with pytest.raises(D.DemoError) as excinfo:
-        D.subset(recorded, [5])
+    with pytest.raises(F.DemoError) as excinfo:
+        F.subset(recorded, [5])
     assert "0 .. 4" in one_line_error(excinfo)
 
 
@@ -339,7 +341,7 @@ def _synthetic(B=3, T=1000, lengths=None):
     actions = np.stack([b, t + 0.5], axis=-1).astype(np.float32)
     lengths = np.full(B, T, np.int32) if lengths is None else np.asarray(lengths, np.int32)
     rewards = np.ones((B, T), np.float32)
-    return D.Demonstrations(obs=obs, actions=actions, rewards=rewards, lengths=lengths,
+    return F.Demonstrations(obs=obs, actions=actions, rewards=rewards, lengths=lengths,
                             qpos=np.zeros((B, T + 1, 0), np.float32),
                             qvel=np.zeros((B, T + 1, 0), np.float32),
                             returns=lengths.astype(np.float32), env_name="Synthetic",
@@ -353,18 +355,18 @@ AUTHORS_50 = [10, 30, 50, 70, 90, 110, 130, 150, 170, 190, 210, 230, 250, 270, 2
 
 def test_select_authors_halfcheetah_states():
     demos = _synthetic()
-    states = D.select(demos, **D.AUTHORS_HALFCHEETAH)
+    states = F.select(demos, **F.AUTHORS_HALFCHEETAH)
     assert states.shape == (50, 3)
     assert states[:, 1].tolist() == AUTHORS_50 and not states[:, 0].any()
     np.testing.assert_array_equal(states, demos.obs[0, 10::20])  # the authors' expression
-    np.testing.assert_array_equal(D.select(demos), states)  # the defaults are the authors'
-    idx = D.selection_indices(demos, **D.AUTHORS_HALFCHEETAH)
+    np.testing.assert_array_equal(F.select(demos), states)  # the defaults are the authors'
+    idx = F.selection_indices(demos, **F.AUTHORS_HALFCHEETAH)
     assert idx[:, 1].tolist() == AUTHORS_50 and not idx[:, 0].any()
 
 
 def test_select_authors_humanoid_state_action_pairs():
     demos = _synthetic()
-    pairs = D.select(demos, **D.AUTHORS_HUMANOID)
+    pairs = F.select(demos, **F.AUTHORS_HUMANOID)
     assert pairs.shape == (50, 5)
     assert pairs[:, 1].tolist() == [t + 1 for t in AUTHORS_50]  # s_{t+1}
     assert pairs[:, 4].tolist() == [t + 0.5 for t in AUTHORS_50]  # a_t
@@ -374,12 +376,12 @@ def test_select_authors_humanoid_state_action_pairs():
 
 def test_select_several_trajectories_every_and_offset():
     demos = _synthetic(B=3, T=30, lengths=[30, 17, 25])
-    states = D.select(demos, trajectories=(2, 1), every=7, offset=3)
+    states = F.select(demos, trajectories=(2, 1), every=7, offset=3)
     assert states[:, :2].tolist() == [[2, 3], [2, 10], [2, 17], [2, 24], [1, 3], [1, 10]]
-    pairs = D.select(demos, trajectories=(1,), every=5, offset=1, variant="states+previous_action")
+    pairs = F.select(demos, trajectories=(1,), every=5, offset=1, variant="states+previous_action")
     # t + 1 must be a stored step of the 17-step trajectory: t = 1, 6, 11 (16 would need s_17)
     assert pairs[:, 1].tolist() == [2, 7, 12] and pairs[:, 4].tolist() == [1.5, 6.5, 11.5]
-    everything = D.select(demos, trajectories=None, every=1, offset=0)
+    everything = F.select(demos, trajectories=None, every=1, offset=0)
     assert everything.shape == (30 + 17 + 25, 3)
 
 
@@ -397,8 +399,8 @@ def test_select_several_trajectories_every_and_offset():
 ])
 def test_select_out_of_range_gives_one_line_error(kwargs, fragments):
     demos = _synthetic(B=3, T=30, lengths=[30, 17, 25])
-    with pytest.raises(D.DemoError) as excinfo:
-        D.select(demos, **kwargs)
+    with pytest.raises(F.DemoError) as excinfo:
+        F.select(demos, **kwargs)
     message = one_line_error(excinfo)
     assert message.startswith("demonstrations: "), message
     for fragment in fragments:
@@ -413,43 +415,43 @@ def test_select_derives_any_variant_from_qpos(recorded):
     n = int(recorded.lengths[b])
     kw = dict(trajectories=(b,), every=3, offset=1)
     t = np.arange(1, n, 3)
-    derived = D.select(recorded, env=plain, **kw)
+    derived = F.select(recorded, env=plain, **kw)
     np.testing.assert_allclose(derived, recorded.obs[b, t], rtol=1e-6)  # its own variant
-    augmented = D.select(recorded, env=with_action, **kw)
+    augmented = F.select(recorded, env=with_action, **kw)
     expected = np.concatenate([recorded.obs[b, t], recorded.actions[b, t - 1]], axis=1)
     np.testing.assert_allclose(augmented, expected, rtol=1e-6)
     t = np.arange(1, n - 1, 3)
-    pairs = D.select(recorded, env=with_action, variant="states+previous_action", **kw)
+    pairs = F.select(recorded, env=with_action, variant="states+previous_action", **kw)
     expected = np.concatenate([recorded.qpos[b, t + 1], recorded.qvel[b, t + 1],
                                recorded.actions[b, t]], axis=1)
     np.testing.assert_allclose(pairs, expected, rtol=1e-6)
-    np.testing.assert_allclose(D.select(recorded, env=plain, variant="states+previous_action",
+    np.testing.assert_allclose(F.select(recorded, env=plain, variant="states+previous_action",
                                         **kw), expected, rtol=1e-6)  # appended by select
-    first = D.select(recorded, env=with_action, trajectories=(0,), every=100, offset=0)
+    first = F.select(recorded, env=with_action, trajectories=(0,), every=100, offset=0)
     assert first.shape == (1, 6) and not first[0, 4:].any()  # no action before the first step
 
 
 def test_load_states_resolves_a_config_selection(saved, recorded):
-    states = D.load_states(saved, FakePoint(previous_action=True), trajectories=(0, 1), every=5,
+    states = F.load_states(saved, FakePoint(previous_action=True), trajectories=(0, 1), every=5,
                            offset=2, variant="states+previous_action")
-    expected = D.select(recorded, trajectories=(0, 1), every=5, offset=2,
+    expected = F.select(recorded, trajectories=(0, 1), every=5, offset=2,
                         variant="states+previous_action")
     np.testing.assert_allclose(states, expected, rtol=1e-6)
-    own = D.load_states(saved, FakePoint(previous_action=True), variant="states", offset=0)
+    own = F.load_states(saved, FakePoint(previous_action=True), variant="states", offset=0)
     assert own.shape == (recorded.lengths[0] // 20 + 1, 6) and not own[0, 4:].any()
-    assert D.load_states(saved, FakePoint(), offset=0).shape == (1, 4)
-    with pytest.raises(D.DemoError) as excinfo:
-        D.load_states(saved, FakePoint(), trajectories=(0,), offset=50)
+    assert F.load_states(saved, FakePoint(), offset=0).shape == (1, 4)
+    with pytest.raises(F.DemoError) as excinfo:
+        F.load_states(saved, FakePoint(), trajectories=(0,), offset=50)
     assert "offset=50 selects no step" in one_line_error(excinfo)
-    with pytest.raises(D.DemoError) as excinfo:
-        D.load_states(saved, Hookless(), offset=0)
+    with pytest.raises(F.DemoError) as excinfo:
+        F.load_states(saved, Hookless(), offset=0)
     assert "'qpos' has size 2 but the config's env Hookless" in one_line_error(excinfo)
     hookless = D.record(Hookless(), push_right, 2, jax.random.key(0))
     assert hookless.nq == hookless.nv == 0  # recorded without a physical state
 
 
 def test_record_rejects_a_policy_of_the_wrong_action_size():
-    with pytest.raises(D.DemoError) as excinfo:
+    with pytest.raises(F.DemoError) as excinfo:
         D.record(FakePoint(), lambda obs, goal: jnp.zeros(3), 2, jax.random.key(0))
     assert "returns (3,)" in one_line_error(excinfo) and "of shape (2,)" in str(excinfo.value)
 
@@ -458,22 +460,22 @@ def test_select_with_incompatible_env_gives_one_line_error(recorded):
     class Wider(FakePoint):
         nq = 3
 
-    with pytest.raises(D.DemoError) as excinfo:
-        D.select(recorded, env=Wider())
+    with pytest.raises(F.DemoError) as excinfo:
+        F.select(recorded, env=Wider())
     assert "'qpos' has size 2" in one_line_error(excinfo)
-    with pytest.raises(D.DemoError) as excinfo:
-        D.select(recorded, env=Hookless())
+    with pytest.raises(F.DemoError) as excinfo:
+        F.select(recorded, env=Hookless())
     assert "no physics/observe hooks" in one_line_error(excinfo)
 
 
 def test_select_pairs_for_behaviour_cloning(recorded):
-    states, actions = D.select_pairs(recorded)
+    states, actions = F.select_pairs(recorded)
     total = int(recorded.lengths.sum())
     assert states.shape == (total, 4) and actions.shape == (total, 2)
     first = int(recorded.lengths[0])
     np.testing.assert_array_equal(states[:first], recorded.obs[0, :first])
     np.testing.assert_array_equal(actions[first:first + 3], recorded.actions[1, :3])
-    states, actions = D.select_pairs(recorded, trajectories=(1,), every=4, offset=2,
+    states, actions = F.select_pairs(recorded, trajectories=(1,), every=4, offset=2,
                                      env=FakePoint(previous_action=True))
     t = np.arange(2, int(recorded.lengths[1]), 4)
     assert states.shape == (len(t), 6)
@@ -488,7 +490,7 @@ def test_reobserve_into_another_variant(saved, recorded, tmp_path, capsys):
             "--env-kwargs", '{"previous_action": true, "bound": 0.6}', "--out", out]
     assert D.main(argv) == 0
     assert "obs 4 -> 6" in capsys.readouterr().err
-    converted = D.load(out)  # consistent with the env it now names
+    converted = F.load(out)  # consistent with the env it now names
     assert converted.env_kwargs == {"previous_action": True, "bound": 0.6}
     assert "re-derived from FakePoint(bound=0.6, episode_length=12)" in converted.source
     n = int(recorded.lengths[1])
@@ -603,9 +605,9 @@ def test_load_policy_and_record_cli(pointmass_run, tmp_path, capsys):
     assert captured.out.strip() == out
     assert "3/3 episodes" in captured.err and "wrote" in captured.err
     assert "3/3 episodes have return >= -1e+09" in captured.err
-    demos = D.load(out)  # validated against the named env, PointMass
+    demos = F.load(out)  # validated against the named env, PointMass
     assert demos.env_name == "PointMass" and demos.num_trajectories == 3
-    assert (demos.nq, demos.nv) == D.env_nq_nv(env)
+    assert (demos.nq, demos.nv) == F.env_nq_nv(env)
     assert run_dir in demos.source and "reset seed 5" in demos.source
     # the actions are the restored deterministic policy's on the stored observations; the goal is
     # not stored, so recompute it from the same reset keys
@@ -614,7 +616,7 @@ def test_load_policy_and_record_cli(pointmass_run, tmp_path, capsys):
     n = int(demos.lengths[0])
     expected = jax.vmap(reference, in_axes=(0, None))(demos.obs[0, :n], goals[0])
     np.testing.assert_allclose(demos.actions[0, :n], expected, rtol=1e-5, atol=1e-6)
-    with pytest.raises(D.DemoError) as excinfo:
+    with pytest.raises(F.DemoError) as excinfo:
         D.load_policy(run_dir, seed_index=1)
     assert "--seed-index=1" in one_line_error(excinfo)
 
@@ -628,9 +630,9 @@ def test_record_on_locomotion_env(tmp_path):
                      source="fixed sine action")
     assert demos.qpos.shape == (2, 21, env.nq) and demos.qvel.shape == (2, 21, env.nv)
     np.testing.assert_array_equal(demos.lengths, [20, 20])
-    loaded = D.load(D.save(demos, tmp_path / "cheetah.npz"))  # check_env: named env, observe
-    assert D.equal(loaded, demos)
+    loaded = F.load(F.save(demos, tmp_path / "cheetah.npz"))  # check_env: named env, observe
+    assert F.equal(loaded, demos)
     # the non-exploitable variant from the same file: the 17-D obs without index 8 (qvel[0])
-    states = D.load_states(tmp_path / "cheetah.npz", envs.make("HalfCheetah-NonExploitable"),
+    states = F.load_states(tmp_path / "cheetah.npz", envs.make("HalfCheetah-NonExploitable"),
                            every=5, offset=2)
     np.testing.assert_allclose(states, np.delete(demos.obs[0, 2::5], 8, axis=1), rtol=1e-6)

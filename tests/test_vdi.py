@@ -19,7 +19,7 @@ from conftest import experiment as _experiment
 
 from vdx import buffers, flows, networks, train
 from vdx import config as config_lib
-from vdx import demos as demos_lib
+from vdx import demofile
 from vdx.agents import imitation, vdi
 from vdx.agents.base import Transition
 
@@ -161,7 +161,7 @@ def test_update_regresses_the_critic_to_the_bound_at_s_a(smoothing):
     draw = lambda name, key: future if name == "density" else batch
     _, metrics = learner.update(state, draw, tuple(jax.random.split(jax.random.key(2), 3)),
                                 jnp.int32(0))
-    raw_demos = demos_lib.load_states(os.path.join(REPO, c.demos.path), trainer.env, (0,),
+    raw_demos = demofile.load_states(os.path.join(REPO, c.demos.path), trainer.env, (0,),
                                       c.demos.every, c.demos.offset)
     demos = norm(jnp.asarray(raw_demos))  # t = 0, 8, 16, 24
     # every goal is one of the 4 demo states: the mean target over the batch, for each choice
@@ -237,7 +237,7 @@ def test_shipped_pointmass_demonstrations_are_the_scripted_path():
                                                   os.path.join(REPO, "demos", "record_scripted.py"))
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    shipped = demos_lib.load(os.path.join(REPO, "demos", "pointmass_path.npz"))
+    shipped = demofile.load(os.path.join(REPO, "demos", "pointmass_path.npz"))
     fresh = module.record("pointmass")
     np.testing.assert_allclose(shipped.obs, fresh.obs, atol=1e-6)
     np.testing.assert_allclose(shipped.actions, fresh.actions, atol=1e-6)

@@ -34,7 +34,7 @@ CHOICES = {
     "network_init": ("flax", "torch"),  # dense layers' initial weights (vdx/networks.py)
     "her.strategy": ("future", "final"),
     "uvd.offset_distribution": ("uniform", "geometric"),
-    "demos.variant": ("states", "states+previous_action"),  # vdx.demos.VARIANTS
+    "demos.variant": ("states", "states+previous_action"),  # vdx.demofile.VARIANTS
     "vdi.critic_loss": ("huber", "squared"),  # authors' code: smooth L1; paper: squared
     "vdi.offset_discount": ("gamma^N", "gamma"),  # code: ratio gamma^N; Algorithm 2: gamma
     "vdi.state_density_on": ("future", "state"),  # d trained on: code / Algorithm 2
@@ -129,7 +129,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.uvd.temporal_smoothing = 0.0
     c.uvd.shuffle_goals = False  # permute goals within each critic batch (authors' UVD on Slide)
 
-    # Demonstrations (vdx/demos.py) of the imitation learners (vdi, bc): which file, and which of
+    # Demonstrations (vdx/demofile.py) of the imitation learners (vdi, bc): which file, and which of
     # its states (trajectory indices, () = all; every `every`-th step from `offset`; "states" s_t
     # or "states+previous_action" (s_{t+1}, a_t)). Checked before anything compiles.
     c.demos = ml_collections.ConfigDict()

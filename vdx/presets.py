@@ -97,7 +97,7 @@ def pointmass_imitation(learner: str) -> ml_collections.ConfigDict:
 
 
 # VDI on the non-exploitable MJX locomotion envs: env, shipped demonstrations, selection
-# (vdx.demos.AUTHORS_*), and the settings where HalfCheetah and Humanoid differ (spec section 5).
+# (vdx.demofile.AUTHORS_*), and the settings where HalfCheetah and Humanoid differ (spec section 5).
 LOCOMOTION_VDI = {
     "halfcheetah": dict(
         env_name="HalfCheetah-NonExploitable", demos="demos/halfcheetah_nonexploitable.npz",

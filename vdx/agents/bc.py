@@ -1,15 +1,15 @@
 """Behaviour cloning: the deterministic policy regressed onto demonstrated actions.
 
     L(theta) = mean_batch || pi_theta(s_bar) - a_bar ||^2,   (s_bar, a_bar) uniform from the
-    demonstrated state-action pairs (`config.demos` selection, `vdx.demos.select_pairs`)
+    demonstrated state-action pairs (`config.demos` selection, `vdx.demofile.select_pairs`)
 
 (the paper's section 2.3 / 4 baseline: maximum likelihood of a_bar under a Gaussian policy with
 fixed variance is this squared error). It runs on the same harness as VDI: states normalised as
 VDI's (the demonstrated states and a few rollouts of fresh noisy policies,
 `vdx.agents.imitation`), the same evaluation metrics (distance of visited to demonstrated states,
-normalised return). It does not learn from the env: the trainer's rollouts only fill the replay buffer, from whose
-recent window BC draws states for one diagnostic, `visited_demo_distance` (mean distance of
-recently visited states to their nearest demonstrated state, normalised space).
+normalised return). It does not learn from the env: the trainer's rollouts only fill the replay
+buffer, from whose recent window BC draws states for one diagnostic, `visited_demo_distance`
+(mean distance of recently visited states to their nearest demonstrated state, normalised space).
 """
 
 from __future__ import annotations

@@ -26,7 +26,7 @@ current train step's k x N steps, time-major. One update is one GAIL iteration:
                   between demo and agent rows (the WGAN-GP / DAC gradient penalty)
 
 x is the normalised state (`discriminator_input="state"`) or [state, action]
-(`"state_action"`, demonstrations as `vdx.demos.select_pairs`). States are normalised as VDI's
+(`"state_action"`, demonstrations as `vdx.demofile.select_pairs`). States are normalised as VDI's
 (the authors' min/max over the demonstrations and `vdi.normalization_rollouts` fresh noisy
 rollouts; constant features dropped; `vdx.agents.imitation.fit_state_space`), clipped to
 [-obs_clip, obs_clip]. The policy is a Gaussian N(mu(s), diag(exp(log_std))) with a

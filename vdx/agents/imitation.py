@@ -28,6 +28,7 @@ import numpy as np
 
 import envs
 from vdx import checks, networks
+from vdx import demofile
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 RECORD_HINT = ("record one with `python -m vdx.demos record --expert RUN_DIR --episodes 20 "
@@ -61,11 +62,9 @@ def resolve_path(path: str) -> str:
 
 def load_demonstrations(config: ml_collections.ConfigDict, env: envs.Env,
                         pairs: bool = False) -> Demonstrations:
-    """The selection `config.demos` of its file, in `env`'s observation space (vdx.demos
+    """The selection `config.demos` of its file, in `env`'s observation space (vdx.demofile
     `load_states` / `select_pairs`); DemonstrationError (one line) for a missing file or a
     selection that does not fit, raised before anything compiles."""
-    from vdx import demos as demos_lib
-
     d = config.demos
     if not d.path:
         raise DemonstrationError(
@@ -77,24 +76,24 @@ def load_demonstrations(config: ml_collections.ConfigDict, env: envs.Env,
                                  + RECORD_HINT.format(path=d.path))
     trajectories = tuple(d.trajectories) or None
     try:
-        raw = demos_lib.load(path, check_env=False)
+        raw = demofile.load(path, check_env=False)
         if pairs:
             if d.variant != "states":
-                raise demos_lib.DemoError(f"config.demos.variant={d.variant!r} is invalid for "
+                raise demofile.DemoError(f"config.demos.variant={d.variant!r} is invalid for "
                                           f"learner {config.learner}; accepted: 'states' "
                                           f"(state-action pairs)")
-            demos_lib.load(path)  # the checks of load_states
-            derive = demos_lib.has_physics(env) and raw.nq + raw.nv > 0
+            demofile.load(path)  # the checks of load_states
+            derive = demofile.has_physics(env) and raw.nq + raw.nv > 0
             if not derive:
-                demos_lib.check_against_env(raw, env, same_variant=True)
-            states, actions = demos_lib.select_pairs(raw, trajectories, d.every, d.offset,
+                demofile.check_against_env(raw, env, same_variant=True)
+            states, actions = demofile.select_pairs(raw, trajectories, d.every, d.offset,
                                                      env=env if derive else None)
         else:
-            states = demos_lib.load_states(path, env, trajectories, d.every, d.offset, d.variant)
+            states = demofile.load_states(path, env, trajectories, d.every, d.offset, d.variant)
             actions = None
         chosen = (list(range(raw.num_trajectories)) if trajectories is None
                   else list(trajectories))
-    except demos_lib.DemoError as e:
+    except demofile.DemoError as e:
         raise DemonstrationError(f"config.demos: {' '.join(str(e).split())}") from None
     if states.shape[1] != env.observation_size:
         raise DemonstrationError(

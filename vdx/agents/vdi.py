@@ -26,21 +26,21 @@ drawn with P(s_bar_j) proportional to min(mean_i d'(s_bar_i) / d'(s_bar_j), dens
 appendix B.2 "Bounding weights"). F', d' and the weights are frozen copies refreshed every
 `target_period` updates (appendix B.1 "Delayed density updates"), from update 0.
 
-State normalisation (`vdx.agents.imitation`, shared with BC and GAIL; appendix B.1
-"Normalizing states"; spec section 2): each feature's [min, max] over the demonstrations and `normalization_rollouts` episodes of freshly initialised policies
-with Gaussian noise sigma = exploration_noise; constant features dropped; mapped to [-1, 1]; the
-kept features reordered even indices first, then odd ones (the coupling masks split halves).
-This runs on the host when the learner is made (one jitted rollout); the resulting ranges are
-part of the learner state (so a checkpoint carries them), the kept-feature order is static.
-Networks, flows and demonstrations all live in the normalised space; the replay buffer holds the
-env's raw observations.
+State normalisation (`vdx.agents.imitation`, shared with BC and GAIL; appendix B.1 "Normalizing
+states"; spec section 2): each feature's [min, max] over the demonstrations and
+`normalization_rollouts` episodes of freshly initialised policies with Gaussian noise sigma =
+exploration_noise; constant features dropped; mapped to [-1, 1]; the kept features reordered even
+indices first, then odd ones (the coupling masks split halves). This runs on the host when the
+learner is made (one jitted rollout); the resulting ranges are part of the learner state (so a
+checkpoint carries them), the kept-feature order is static. Networks, flows and demonstrations all
+live in the normalised space; the replay buffer holds the env's raw observations.
 
-Evaluation adds (the `Learner.evaluate` hook, `imitation.make_evaluate`): `eval_demo_distance`,
-the mean over demonstrated states of the smallest distance to a state the episode visited (raw observation units of the
-kept features; mean over episodes), its normalised-space twin, `eval_normalized_return`,
-the return over the demonstrations' mean return (where that is not 0), and where the env reports
-a fall penalty (`metrics(state)["reward_fall"]`, Humanoid-NonExploitable) `eval_fall_fraction`,
-the fraction of evaluation steps that ended fallen.
+Evaluation adds (the `Learner.evaluate` hook, `imitation.make_evaluate`): `eval_demo_distance`, the
+mean over demonstrated states of the smallest distance to a state the episode visited (raw
+observation units of the kept features; mean over episodes), its normalised-space twin,
+`eval_normalized_return`, the return over the demonstrations' mean return (where that is not 0),
+and where the env reports a fall penalty (`metrics(state)["reward_fall"]`, Humanoid-NonExploitable)
+`eval_fall_fraction`, the fraction of evaluation steps that ended fallen.
 
 Paper and code disagree in places (spec section 5); the code's choice is the default, the
 paper's a config value: optimizer adam, vdi.critic_loss squared, vdi.flow_lr 1e-4,
