@@ -294,6 +294,7 @@ def main(argv=None):
                 command=" ".join([os.path.basename(sys.argv[0])] + (argv or sys.argv[1:])))
     print(f"device: {dev.device_kind} ({dev.platform}), jax {jax.__version__}, "
           f"mujoco {mujoco.__version__}, settings {settings or 'defaults'}", flush=True)
+
     def write(results):
         with open(args.json, "w") as f:
             json.dump(dict(meta=meta, results=results), f, indent=1)

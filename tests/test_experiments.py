@@ -9,7 +9,6 @@ import os
 import pytest
 from conftest import REPO, run_cli
 
-from vdx import config as config_lib
 from vdx import logging as log_lib
 from vdx import checks, cli, train
 

@@ -41,6 +41,8 @@ def metric_label(metric: str) -> str:
         return LABELS[metric]
     words = metric[len("eval_"):] if metric.startswith("eval_") else metric
     return ("evaluation " if metric.startswith("eval_") else "") + words.replace("_", " ")
+
+
 # The paper's palette is matplotlib's default cycle; keep it, readable in print.
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
            "#7f7f7f", "#bcbd22", "#17becf")

@@ -52,8 +52,6 @@ def _reference_module():
     return module
 
 
-
-
 def make_env(seed: int | None = None):
     import gymnasium as gym
     import gymnasium_robotics

@@ -45,6 +45,7 @@ from vdx.agents.base import Learner, Sample, Transition
 HYPERPARAMETERS = {"actor_lr": "actor_lr", "critic_lr": "critic_lr"}
 CRITIC_OUTPUT = "tanh"  # the default critic head of td3 and her (rewards in [-1/(1-gamma), 0])
 
+
 @dataclasses.dataclass(frozen=True)
 class ActorCritic:
     """The static parts: network modules, optimisers and TD3 settings (closed over by jit)."""
