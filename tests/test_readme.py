@@ -8,7 +8,7 @@ experiments' smoke runs: they share the compilation cache). One substitution:
 `--config experiments/<name>.py:smoke --config.num_train_steps=100` (same experiment, tiny
 networks, one chunk of the smoke variant's 100-step evaluation interval: the compiled programs
 are those of the smoke variant, shared through the compilation cache). Not run: the parts of a line that create or activate a virtualenv, `pip
-install`, or run pytest; the README's test-suite command is instead checked to be what `.ci/run`
+install`, run the lint checks (`ruff check`, `lint-imports`) or pytest; the README's test-suite command is instead checked to be what `.ci/run`
 runs. Inline commands in the prose (GPU, benchmarks) are not code blocks and are not run.
 """
 
@@ -26,8 +26,8 @@ from conftest import REPO, cli_env
 README = os.path.join(REPO, "README.md")
 SMOKE = re.compile(r"(--config[ =]experiments/\w+\.py)(?::smoke)?(?=[\s'\"]|$)")
 TINY = ":smoke --config.num_train_steps=100"
-NOT_RUN = re.compile(r"^(python3? -m venv |\. \.venv/bin/activate$|pip install |"
-                     r"(\w+=\S+ )*python3? -m pytest )")
+NOT_RUN = re.compile(r"^(python3? -m venv |\. \.venv/bin/activate$|pip install |ruff check |"
+                     r"lint-imports$|(\w+=\S+ )*python3? -m pytest )")
 
 
 def bash_blocks(text: str) -> list[list[str]]:
@@ -57,6 +57,8 @@ def test_parsing_finds_every_command():
     assert runnable("python -m vdx.run --config experiments/a.py:smoke --workdir x") == \
         "python -m vdx.run --config experiments/a.py" + TINY + " --workdir x"
     assert runnable("JAX_PLATFORMS=cpu python -m pytest -m reproduction tests/t.py   # 1 h") is None
+    assert runnable("pip install -e '.[test]' && ruff check . && lint-imports && "
+                    "JAX_PLATFORMS=cpu python -m pytest -q tests") is None  # (CI's lint checks)
 
 
 def test_readme_test_command_is_what_ci_runs():
