@@ -19,7 +19,7 @@ from conftest import experiment as _experiment
 
 from vdx import agents, presets, train
 from vdx import config as config_lib
-from vdx.agents import gail
+from vdx.agents import gail, imitation
 from vdx.agents.base import Learner, Sample
 
 
@@ -152,7 +152,7 @@ def test_an_on_policy_learner_gets_the_train_steps_rollout(monkeypatch):
 
 def test_gail_declares_the_rollout_and_acts_with_its_own_gaussian():
     c = _experiment("pointmass_gail", "smoke")
-    config_lib.validate(c)
+    train.validate(c)
     trainer = train.make_train(c)
     learner = trainer.learner
     assert learner.uses_rollout and learner.behaviour is not None
@@ -161,7 +161,7 @@ def test_gail_declares_the_rollout_and_acts_with_its_own_gaussian():
     action, extras = learner.behaviour(state, obs, jnp.zeros((2, 0)), jax.random.key(3))
     assert np.all(np.abs(np.asarray(action)) <= 1.0)
     np.testing.assert_allclose(action, jnp.clip(extras["raw_action"], -1, 1))
-    s = jnp.clip(gail.vdi.normalize(obs, (0, 1), state.norm_low, state.norm_high), -5, 5)
+    s = jnp.clip(imitation.normalize(obs, (0, 1), state.norm_low, state.norm_high), -5, 5)
     mean, log_std = gail.GaussianPolicy(2, tuple(c.actor_hidden), c.activation,
                                         c.gail.init_log_std).apply(
         {"params": state.agent["policy"]}, s)
@@ -184,7 +184,7 @@ def test_config_validation_names_the_field(field, value, accepted):
     c = _experiment("pointmass_gail")
     c.update_from_flattened_dict({field: value})
     with pytest.raises(config_lib.ConfigError) as e:
-        config_lib.validate(c)
+        train.validate(c)
     message = str(e.value)
     assert f"config.{field}=" in message and accepted in message and "\n" not in message
 
@@ -195,7 +195,7 @@ def test_gail_reaches_the_demonstrated_states_without_reward():
     0.016 from 100 iterations on; untrained 1.05-1.19."""
     c = _experiment("pointmass_gail")
     c.num_seeds = 3
-    config_lib.validate(c)
+    train.validate(c)
     trainer = train.make_train(c)
     state = train.init_seeds(trainer)
     evaluate = jax.jit(jax.vmap(trainer.evaluate))

@@ -19,8 +19,8 @@ from conftest import experiment as _experiment
 
 from vdx import buffers, flows, networks, train
 from vdx import config as config_lib
-from vdx import demos as demos_lib
-from vdx.agents import vdi
+from vdx import demofile
+from vdx.agents import imitation, vdi
 from vdx.agents.base import Transition
 
 
@@ -65,12 +65,12 @@ def test_state_normalisation_drops_constant_features_and_puts_evens_first():
     states = np.array([[0.0, 10.0, 5.0, -1.0, 2.0],
                        [2.0, 20.0, 5.0, 1.0, 4.0],
                        [1.0, 15.0, 5.0, 0.0, 3.0]], np.float32)
-    order, low, high = vdi.fit_normalization(states)
+    order, low, high = imitation.fit_normalization(states)
     # feature 2 is constant: kept [0, 1, 3, 4] -> evens of the kept [0, 3], then odds [1, 4]
     assert order.tolist() == [0, 3, 1, 4]
     np.testing.assert_array_equal(low, [0.0, -1.0, 10.0, 2.0])
     np.testing.assert_array_equal(high, [2.0, 1.0, 20.0, 4.0])
-    x = vdi.normalize(jnp.asarray(states), tuple(order), low, high)
+    x = imitation.normalize(jnp.asarray(states), tuple(order), low, high)
     np.testing.assert_allclose(x, [[-1, -1, -1, -1], [1, 1, 1, 1], [0, 0, 0, 0]], atol=1e-6)
 
 
@@ -79,7 +79,7 @@ def test_demo_distance_metric():
     mask = jnp.array([[1.0, 1.0, 0.0]])  # the last state does not count
     demo = jnp.array([[0.0, 1.0], [1.0, 0.0], [4.0, 5.0]])
     # nearest counted state: (0,0) at 1, (1,0) at 0, (1,0) at sqrt(9 + 25)
-    np.testing.assert_allclose(vdi.demo_distance(visited, mask, demo),
+    np.testing.assert_allclose(imitation.demo_distance(visited, mask, demo),
                                [(1.0 + 0.0 + math.sqrt(34.0)) / 3], rtol=1e-6)
 
 
@@ -120,7 +120,7 @@ def _pointmass_vdi(**overrides):
         for p in parents:
             node = node[p]
         node[leaf] = v
-    config_lib.validate(c)
+    train.validate(c)
     return c
 
 
@@ -148,7 +148,7 @@ def test_update_regresses_the_critic_to_the_bound_at_s_a(smoothing):
     state = learner.init(tuple(jax.random.split(jax.random.key(1), 2)),
                          train.default_hparams(c))
     order = (0, 1)
-    norm = lambda x: vdi.normalize(x, order, state.norm_low, state.norm_high)
+    norm = lambda x: imitation.normalize(x, order, state.norm_low, state.norm_high)
     batch = Transition(obs=jnp.array([[-0.8, -0.5], [-0.5, -0.5], [0.0, 0.0], [0.0, 0.4]]),
                        desired_goal=jnp.zeros((4, 0)),
                        action=jnp.array([[1.0, 0.0], [0.5, 0.5], [0.0, 1.0], [-1.0, 0.0]]),
@@ -161,7 +161,7 @@ def test_update_regresses_the_critic_to_the_bound_at_s_a(smoothing):
     draw = lambda name, key: future if name == "density" else batch
     _, metrics = learner.update(state, draw, tuple(jax.random.split(jax.random.key(2), 3)),
                                 jnp.int32(0))
-    raw_demos = demos_lib.load_states(os.path.join(REPO, c.demos.path), trainer.env, (0,),
+    raw_demos = demofile.load_states(os.path.join(REPO, c.demos.path), trainer.env, (0,),
                                       c.demos.every, c.demos.offset)
     demos = norm(jnp.asarray(raw_demos))  # t = 0, 8, 16, 24
     # every goal is one of the 4 demo states: the mean target over the batch, for each choice
@@ -194,7 +194,7 @@ def test_update_regresses_the_critic_to_the_bound_at_s_a(smoothing):
 
 def test_missing_demonstration_file_is_one_line_before_compiling(tmp_path):
     c = _pointmass_vdi(**{"demos.path": str(tmp_path / "nothing.npz")})
-    with pytest.raises(vdi.DemonstrationError) as e:
+    with pytest.raises(imitation.DemonstrationError) as e:
         train.make_train(c)
     message = str(e.value)
     assert "\n" not in message and "nothing.npz" in message
@@ -221,14 +221,14 @@ def test_config_validation_names_the_field(field, value, accepted):
     group, name = field.split(".")
     c[group][name] = value
     with pytest.raises(config_lib.ConfigError) as e:
-        config_lib.validate(c)
+        train.validate(c)
     assert f"config.{field}=" in str(e.value) and accepted in str(e.value)
 
 
 def test_bc_refuses_demonstrations_without_actions():
     c = config_lib.smoke(_experiment("pointmass_bc"))
     c.demos.variant = "states+previous_action"
-    with pytest.raises(vdi.DemonstrationError, match="config.demos.variant"):
+    with pytest.raises(imitation.DemonstrationError, match="config.demos.variant"):
         train.make_train(c)
 
 
@@ -237,7 +237,7 @@ def test_shipped_pointmass_demonstrations_are_the_scripted_path():
                                                   os.path.join(REPO, "demos", "record_scripted.py"))
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    shipped = demos_lib.load(os.path.join(REPO, "demos", "pointmass_path.npz"))
+    shipped = demofile.load(os.path.join(REPO, "demos", "pointmass_path.npz"))
     fresh = module.record("pointmass")
     np.testing.assert_allclose(shipped.obs, fresh.obs, atol=1e-6)
     np.testing.assert_allclose(shipped.actions, fresh.actions, atol=1e-6)
@@ -248,7 +248,7 @@ def test_shipped_pointmass_demonstrations_are_the_scripted_path():
 def _train_and_evaluate(name: str, seeds: int) -> tuple[dict, dict]:
     c = _experiment(name)
     c.num_seeds = seeds
-    config_lib.validate(c)
+    train.validate(c)
     trainer = train.make_train(c)
     state = train.init_seeds(trainer)
     evaluate = jax.jit(jax.vmap(trainer.evaluate))

@@ -44,7 +44,7 @@
 The cheap checks come first, then each phase that may take a while prints a `... ` line (the
 imitation learners' state normalisation, the train state, the compiles, the first evaluation);
 a Ctrl-C in a phase is one line and status 130 at once (vdx/interrupt.py). Before anything
-compiles, the config is validated (`vdx.config.validate`: every range,
+compiles, the config is validated (`vdx.train.validate`: every range,
 including each `sweep` value against the field it sweeps, no nan; the env name and settings,
 the matmul precision, the devices) and the device memory of the seed-stacked TrainState (replay
 buffers x seeds, per device of the sweep) is computed exactly with `jax.eval_shape` and compared
@@ -94,7 +94,7 @@ import ml_collections
 from vdx import checks
 from vdx import config as config_lib
 from vdx import logging as log_lib
-from vdx import loop
+from vdx import loop, sharding
 
 FREE_FORM = ("sweep", "env_kwargs")  # config mappings that accept new keys on the command line
 USAGE = __doc__
@@ -454,7 +454,6 @@ def main(argv: list[str] | None = None, *, progress: bool | None = None) -> int:
         return _to_a_pipe(list_configs)
     dry_run = "--dry-run" in argv
     if "--distributed" in argv:  # before anything starts JAX's backend
-        from vdx import sharding
         sharding.initialize_distributed()
     argv = [a for a in argv if a not in ("--dry-run", "--distributed")]
     try:

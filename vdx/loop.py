@@ -88,7 +88,7 @@ def run(config: ml_collections.ConfigDict, workdir: str, *, progress: bool = Tru
 
     # ---- the cheap checks, before anything slow
     try:
-        config_lib.validate(config)
+        train.validate(config)
     except config_lib.ConfigError as e:
         raise checks.RunError(str(e)) from None
     try:

@@ -23,6 +23,7 @@ import numpy as np
 
 from vdx import console
 from vdx import logging as log_lib
+from vdx.checkpoint import config_to_dict
 
 LABELS = {"eval_success_any": "success rate (goal reached at any step)",
           "eval_success_final": "success rate (goal reached at the final step)",
@@ -46,6 +47,8 @@ def metric_label(metric: str) -> str:
         return LABELS[metric]
     words = metric[len("eval_"):] if metric.startswith("eval_") else metric
     return ("evaluation " if metric.startswith("eval_") else "") + words.replace("_", " ")
+
+
 # The paper's palette is matplotlib's default cycle; keep it, readable in print.
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
            "#7f7f7f", "#bcbd22", "#17becf")
@@ -205,7 +208,6 @@ def _differences(run_dirs: list[str]) -> list[str]:
     flats = []
     for d in run_dirs:
         try:
-            from vdx.checkpoint import config_to_dict
             flats.append(log_lib._flat(config_to_dict(log_lib.read_config(d))))
         except (OSError, ValueError):
             flats.append(None)

@@ -1,25 +1,39 @@
 """vdx learners, one module each, and their registry.
 
 A learner module exports `HYPERPARAMETERS` (sweepable name -> config field of its default) and
-`make(config, env) -> vdx.agents.base.Learner` (see `vdx/agents/base.py` for the interface).
-Adding a learner is one new module plus one entry here.
+`make(config, env) -> vdx.agents.base.Learner` (see `vdx/agents/base.py` for the interface), and
+where it has rules on the config beyond each field's own (uvd, vdi, gail), `validate(config)`
+raising `vdx.config.ConfigError`. Adding a learner is one new module plus one entry here.
 """
-from vdx.agents import bc, gail, her, td3, uvd, vdi
+from vdx import config as config_lib
+from vdx.agents import bc, gail, her, imitation, td3, uvd, vdi
 from vdx.agents.base import Learner, Sample, Transition
 
 LEARNERS = {"td3": td3, "her": her, "uvd": uvd, "vdi": vdi, "bc": bc, "gail": gail}
-# learners of demonstrations, whose states they normalise (vdx.agents.vdi.fit_state_space)
+# learners of demonstrations, whose states they normalise (vdx.agents.imitation.fit_state_space)
 IMITATION = ("vdi", "bc", "gail")
 
 __all__ = ["IMITATION", "LEARNERS", "Learner", "Sample", "Transition", "check_files", "make",
-           "setup_phase"]
+           "setup_phase", "validate"]
+
+
+def validate(config) -> None:
+    """ConfigError unless `config.learner` is registered and its module's rules hold (the
+    optional `validate(config)` of the learner's module)."""
+    if config.learner not in LEARNERS:
+        config_lib.fail("learner", config.learner,
+                        f"accepted: {', '.join(LEARNERS)}"
+                        f"{config_lib.nearest(config.learner, LEARNERS)}")
+    rules = getattr(LEARNERS[config.learner], "validate", None)
+    if rules is not None:
+        rules(config)
 
 
 def check_files(config) -> None:
     """The learner's files that can be checked at once (an imitation learner's demonstration
-    file: `vdx.agents.vdi.demonstration_path`); a one-line RunError otherwise."""
+    file: `vdx.agents.imitation.demonstration_path`); a one-line RunError otherwise."""
     if config.learner in IMITATION:
-        vdi.demonstration_path(config)
+        imitation.demonstration_path(config)
 
 
 def setup_phase(config) -> str | None:

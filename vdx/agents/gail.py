@@ -26,9 +26,9 @@ current train step's k x N steps, time-major. One update is one GAIL iteration:
                   between demo and agent rows (the WGAN-GP / DAC gradient penalty)
 
 x is the normalised state (`discriminator_input="state"`) or [state, action]
-(`"state_action"`, demonstrations as `vdx.demos.select_pairs`). States are normalised as VDI's
+(`"state_action"`, demonstrations as `vdx.demofile.select_pairs`). States are normalised as VDI's
 (the authors' min/max over the demonstrations and `vdi.normalization_rollouts` fresh noisy
-rollouts; constant features dropped; `vdx.agents.vdi.fit_state_space`), clipped to
+rollouts; constant features dropped; `vdx.agents.imitation.fit_state_space`), clipped to
 [-obs_clip, obs_clip]. The policy is a Gaussian N(mu(s), diag(exp(log_std))) with a
 state-independent log std; the env receives the sample clipped to [-1, 1], the ratio uses the
 unclipped sample. Evaluation: the mean action, and VDI's metrics (`eval_demo_distance`,
@@ -49,8 +49,9 @@ import optax
 from flax import struct
 
 import envs
+from vdx import config as config_lib
 from vdx import networks, optim
-from vdx.agents import vdi
+from vdx.agents import imitation
 from vdx.agents.base import Learner, Rollout, Sample
 
 HYPERPARAMETERS = {"actor_lr": "actor_lr", "discriminator_lr": "gail.discriminator_lr"}
@@ -161,7 +162,7 @@ class State:
     discriminator: Any
     agent_opt: Any
     discriminator_opt: Any
-    norm_low: jax.Array  # (N,) the state range of the normalisation (as vdi.State)
+    norm_low: jax.Array  # (N,) the state range of the normalisation (imitation.normalize)
     norm_high: jax.Array
 
 
@@ -176,12 +177,35 @@ def clipped_step(loss_fn, params, opt_state, optimizer, max_norm: float):
 
 
 # ================================================================================ the learner
+def validate(config: ml_collections.ConfigDict) -> None:
+    """GAIL's rules beyond the fields' own (`vdx.train.validate` calls it): the rollout splits
+    into PPO minibatches, one update per train step, learns from every step; ConfigError."""
+    c = config
+    steps = c.num_envs * c.env_steps_per_train_step
+    if steps % c.batch_size:
+        config_lib.fail("batch_size", c.batch_size,
+                        f"accepted for learner gail: a divisor of num_envs * "
+                        f"env_steps_per_train_step = {steps} (the PPO minibatch of the rollout)")
+    if c.updates_per_train_step != 1:
+        config_lib.fail("updates_per_train_step", c.updates_per_train_step,
+                        "accepted for learner gail: 1 (one update is one GAIL iteration over "
+                        "the rollout; passes: gail.epochs)")
+    if c.min_replay_size > steps:
+        config_lib.fail("min_replay_size", c.min_replay_size,
+                        f"accepted for learner gail: at most num_envs * env_steps_per_train_step "
+                        f"= {steps} (every train step's rollout is learned from)")
+    if c.random_action_steps:
+        config_lib.fail("random_action_steps", c.random_action_steps,
+                        "accepted for learner gail: 0 (the policy's own samples are its "
+                        "behaviour)")
+
+
 def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     c, g = config, config.gail
     pairs = g.discriminator_input == "state_action"
-    demos = vdi.load_demonstrations(c, env, pairs=pairs)
+    demos = imitation.load_demonstrations(c, env, pairs=pairs)
     range_actor = networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation)
-    order, low, high = vdi.fit_state_space(c, env, demos.states, range_actor)
+    order, low, high = imitation.fit_state_space(c, env, demos.states, range_actor)
     order = tuple(int(i) for i in order)
     n = len(order)
     policy = GaussianPolicy(env.action_size, tuple(c.actor_hidden), c.activation, g.init_log_std)
@@ -197,7 +221,7 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     disc_batch = g.discriminator_batch or steps
 
     def norm(state: State, x):
-        return jnp.clip(vdi.normalize(x, order, state.norm_low, state.norm_high),
+        return jnp.clip(imitation.normalize(x, order, state.norm_low, state.norm_high),
                         -g.obs_clip, g.obs_clip)
 
     def disc_input(state: State, obs, action):
@@ -327,4 +351,4 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         losses=("ppo_loss", "discriminator_loss"),
         init=init, update=update, act=act, behaviour=behaviour,
         num_init_keys=2, num_update_keys=2,
-        evaluate=vdi.make_evaluate(order, raw_demos, demos.mean_return))
+        evaluate=imitation.make_evaluate(order, raw_demos, demos.mean_return))
