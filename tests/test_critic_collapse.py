@@ -3,6 +3,7 @@ measured against the FetchPush collapse: torch-style initial weights and the TD-
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 from conftest import experiment
 
@@ -123,7 +124,7 @@ def _bellman_regression(target_clip, updates=3000, seed=0):
     saturated = float(jnp.mean(ac.critic.saturated(ac.q_values(critic, s, a))))
     y_reached = target(critic, 0.0)
     grads = jax.grad(lambda p: td3.critic_loss(ac, p, s, a, y_reached)[0])(critic)
-    return saturated, float(jnp.sqrt(sum(jnp.sum(g ** 2) for g in jax.tree.leaves(grads))))
+    return saturated, float(optax.global_norm(grads))
 
 
 def test_unclipped_bootstrapped_target_drives_the_tanh_head_into_saturation():
