@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import errno
 import json
 import os
@@ -268,29 +269,94 @@ def resume_hint(workdir: str) -> str:
                                      if latest else "")
 
 
+@dataclasses.dataclass
+class _Session:
+    """What the steps of a claimed run share: the learner, its checkpointer and log, and the
+    train state with the counters the loop advances (`step`, `last_checkpoint`, `status`)."""
+    config: ml_collections.ConfigDict
+    workdir: str
+    out: console_lib.Console
+    layout: sharding.Layout
+    guard: interrupt.Guard
+    trainer: object
+    checkpointer: ckpt_lib.Checkpointer
+    log: object  # log_lib.RunLog on process 0, _UnwrittenLog elsewhere
+    state: object
+    step: int
+    restored_step: int  # the restored checkpoint's step, -1 for a fresh state
+    wall_before: float  # wall-clock seconds of the sessions before this one
+    t_session: float
+    groups: list
+    status: dict = dataclasses.field(default_factory=dict)  # seed_status of `state`
+    reported: set = dataclasses.field(default_factory=set)  # seeds whose divergence was printed
+    compiled: dict = dataclasses.field(default_factory=dict)  # chunk length or "evaluate" -> fn
+    compile_seconds: float = 0.0  # left out of ETA and steps/s
+    last_checkpoint: int = -1  # the step of the last save begun
+    t_loop: float = 0.0  # when this session's training began
+    last_rec: dict | None = None  # this session's latest evaluation record
+
+    def latest_complete(self) -> int:
+        """The step of the newest checkpoint written completely (-1: none)."""
+        saved = self.checkpointer.saved_step
+        return saved if saved is not None else self.restored_step
+
+    def wall(self) -> float:
+        return self.wall_before + (time.time() - self.t_session)
+
+    @property
+    def steps_to_env(self) -> int:
+        return self.config.num_envs * self.config.env_steps_per_train_step
+
+
 def _run_claimed(config, workdir, out, t_session, layout, overrides, command, dry_run, guard,
                  where, had_config) -> int:
-    num_seeds = config.num_seeds
-    primary = sharding.is_primary()  # the others train their seeds and write checkpoint shards
+    """A run whose workdir is claimed, in its steps: build the learner, check memory and disk
+    (or print the dry run and stop), restore or initialise the train state, report seeds that
+    diverged before, train chunk by chunk (evaluate, log, checkpoint), print the final line."""
+    trainer, abstract, memory_line = _build_learner(config, layout, guard, out)
+    if dry_run:
+        return _print_dry_run(config, memory_line, out)
+    if sharding.is_primary():
+        checks.check_disk(workdir, abstract, config, warn=out.warn)
+    out.info(memory_line)
+    session = _open_session(config, workdir, out, layout, guard, trainer, abstract, t_session,
+                            command, had_config)
+    _report_diverged_before(session)
+    where["step"], where["saved"] = (lambda: session.step), session.latest_complete
+    guard.on_exit[:0] = [out.close_bar, lambda: _finish_saves(session.checkpointer)]
+    interrupted_status = _train(session)
+    if interrupted_status is not None:
+        return interrupted_status
+    return _final_line(session)
+
+
+def _build_learner(config, layout, guard, out):
+    """The env and the learner (its setup phase announced), the train state's abstract shapes
+    (the padded seed axis, sharded) and the memory check's line."""
     env = checks.make_env(config)  # a second at most (MJX: the model is put on the device)
     what = agents.setup_phase(config)
     with (phase(guard, out, what) if what else guard.native("building the learner")):
         trainer = train.make_train(config, env)  # the demonstrations are checked first
     with guard.native("tracing the train state's shapes"):
-        abstract = sharding.abstract_state(trainer, layout)  # the padded seed axis, sharded
+        abstract = sharding.abstract_state(trainer, layout)
     device = next(d for d in layout.mesh.devices.flat if d.process_index == jax.process_index())
     memory_line = checks.check_memory(abstract, config, device, layout,
                                       reads_replay=trainer.learner.reads_replay)
-    if dry_run:
-        for k, v in sorted(ckpt_lib.config_to_dict(config).items()):
-            out.info(f"  {k} = {json.dumps(v, sort_keys=True)}")
-        out.info(memory_line)
-        out.info("vdx.run: dry run: nothing trained")
-        return EXIT_OK
-    if primary:
-        checks.check_disk(workdir, abstract, config, warn=out.warn)
+    return trainer, abstract, memory_line
+
+
+def _print_dry_run(config, memory_line: str, out) -> int:
+    for k, v in sorted(ckpt_lib.config_to_dict(config).items()):
+        out.info(f"  {k} = {json.dumps(v, sort_keys=True)}")
     out.info(memory_line)
-    groups = log_lib.sweep_groups(config)
+    out.info("vdx.run: dry run: nothing trained")
+    return EXIT_OK
+
+
+def _open_session(config, workdir, out, layout, guard, trainer, abstract, t_session, command,
+                  had_config) -> _Session:
+    """The checkpointer, the train state (the latest checkpoint's, or a fresh one) and the
+    metrics log; a file-system error on the way is one line (RunError), nothing trained."""
     try:
         checkpointer = ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints"),
                                              keep=config.keep_checkpoints)
@@ -310,9 +376,11 @@ def _run_claimed(config, workdir, out, t_session, layout, overrides, command, dr
             if had_config:
                 out.info("no checkpoint in the workdir yet: starting over from step 0")
             # Sharded like a restored state, so both compile to the same program.
-            with phase(guard, out, f"initialising the train state of {num_seeds} seed(s)"):
+            with phase(guard, out, f"initialising the train state of {config.num_seeds} "
+                                   f"seed(s)"):
                 state = sharding.init_seeds(trainer, layout)
             step, wall_before, lines = 0, 0.0, 0
+        primary = sharding.is_primary()
         if primary and had_config:
             # the run keeps its own config.json; a resume is recorded beside it
             log_lib.record_resume(workdir, step, command, log_lib.read_config(workdir), config)
@@ -328,153 +396,164 @@ def _run_claimed(config, workdir, out, t_session, layout, overrides, command, dr
             raise
         raise checks.RunError(io_problem(workdir, problem) + "; nothing was trained; accepted: "
                               "a directory this user can write, on a disk with free space") from None
+    restored_step = step if restored is not None else -1
+    return _Session(config=config, workdir=workdir, out=out, layout=layout, guard=guard,
+                    trainer=trainer, checkpointer=checkpointer, log=log, state=state, step=step,
+                    restored_step=restored_step, wall_before=wall_before, t_session=t_session,
+                    groups=log_lib.sweep_groups(config), last_checkpoint=restored_step)
 
-    reported = set()
-    status = seed_status(state, layout)
-    for seed, it, loss in divergence(status, trainer.diverged_loss_names):
-        reported.add(seed)
-        out.warn(f"seed {seed} diverged at step {it} ({loss}) before this resume; it stays "
-                 f"frozen and out of the means")
 
-    evaluate_jit = jax.jit(jax.vmap(trainer.evaluate), in_shardings=layout.sharding,
-                           out_shardings=layout.sharding)
-    compiled: dict = {}
-    compile_seconds = [0.0]  # left out of ETA and steps/s
+def _report_diverged_before(s: _Session) -> None:
+    """The seeds a resumed state holds frozen: one warning each."""
+    s.status = seed_status(s.state, s.layout)
+    for seed, it, loss in divergence(s.status, s.trainer.diverged_loss_names):
+        s.reported.add(seed)
+        s.out.warn(f"seed {seed} diverged at step {it} ({loss}) before this resume; it stays "
+                   f"frozen and out of the means")
 
-    def evaluate(state, keys) -> dict[str, np.ndarray]:
-        if "evaluate" in compiled:
-            return per_seed(sharding.gather(compiled["evaluate"](state, keys), layout))
+
+def _evaluate(s: _Session, keys) -> dict[str, np.ndarray]:
+    """Every seed's evaluation of `s.state`; the first call compiles it (announced, timed)."""
+    if "evaluate" not in s.compiled:
+        evaluate_jit = jax.jit(jax.vmap(s.trainer.evaluate), in_shardings=s.layout.sharding,
+                               out_shardings=s.layout.sharding)
         t0 = time.time()
-        with phase(guard, out, f"compiling the evaluation ({config.eval_episodes} episodes "
-                               f"per seed)"):
-            compiled["evaluate"] = evaluate_jit.lower(state, keys).compile()
-        compile_seconds[0] += time.time() - t0
-        with phase(guard, out, "running the first evaluation"):
-            return per_seed(sharding.gather(compiled["evaluate"](state, keys), layout))
+        with phase(s.guard, s.out, f"compiling the evaluation ({s.config.eval_episodes} "
+                                   f"episodes per seed)"):
+            s.compiled["evaluate"] = evaluate_jit.lower(s.state, keys).compile()
+        s.compile_seconds += time.time() - t0
+        with phase(s.guard, s.out, "running the first evaluation"):
+            return per_seed(sharding.gather(s.compiled["evaluate"](s.state, keys), s.layout))
+    return per_seed(sharding.gather(s.compiled["evaluate"](s.state, keys), s.layout))
 
-    total = config.num_train_steps
-    last_checkpoint = step if restored is not None else -1  # the step of the last save begun
-    restored_step = last_checkpoint
-    last_rec = None
 
-    def latest_complete() -> int:
-        """The step of the newest checkpoint written completely (-1: none)."""
-        saved = checkpointer.saved_step
-        return saved if saved is not None else restored_step
+def _evaluation(s: _Session, train_means: dict, steps_per_second, start_step: int) -> dict:
+    """Evaluates every seed at `s.step`, logs the record and prints its lines (with the ETA)."""
+    keys = sharding.put(sharding.pad(eval_keys(s.config, s.step, s.config.num_seeds), s.layout),
+                        s.layout)
+    seed_metrics = {k: v for k, v in train_means.items() if k != "diverged"}
+    seed_metrics.update(_evaluate(s, keys))
+    rec = log_lib.record(s.step, s.step * s.steps_to_env, seed_metrics, s.status["diverged"],
+                         s.status["updates"], s.wall(), steps_per_second)
+    s.log.log(rec)
+    done = s.step - start_step
+    elapsed = time.time() - s.t_loop - s.compile_seconds
+    eta = (s.config.num_train_steps - s.step) * elapsed / done if done > 0 else None
+    s.out.info(console_lib.eval_line(rec, eta, s.groups))
+    for line in console_lib.group_lines(rec, s.groups):
+        s.out.info(line)
+    return rec
 
-    def wall() -> float:
-        return wall_before + (time.time() - t_session)
 
-    start_step = step
-    where["step"], where["saved"] = (lambda: step), latest_complete
-    guard.on_exit[:0] = [out.close_bar, lambda: _finish_saves(checkpointer)]
+def _train_chunk(s: _Session, n: int) -> tuple[dict, float]:
+    """`n` train steps of every seed (the chunk compiled ahead of time on first use, so that
+    steps/s and the ETA leave compilation out): the per-seed train means and the steps/s; new
+    divergences are reported."""
+    if n not in s.compiled:
+        t0 = time.time()
+        fn = s.trainer.sweep_chunk(n, sharding=s.layout.sharding)
+        with phase(s.guard, s.out, f"compiling the train step (a chunk of {n} train steps)"):
+            s.compiled[n] = fn.lower(s.state).compile() if hasattr(fn, "lower") else fn
+        s.compile_seconds += time.time() - t0
+    t0 = time.time()
+    s.state, metrics = s.compiled[n](s.state)
+    s.checkpointer.check()  # a save that failed in the background stops the run here
+    train_means = {k: v.mean(axis=1) for k, v in sharding.gather(metrics, s.layout).items()}
+    s.step += n
+    steps_per_second = n / max(time.time() - t0, 1e-9)
+    s.status = seed_status(s.state, s.layout)
+    for seed, it, loss in divergence(s.status, s.trainer.diverged_loss_names):
+        if seed not in s.reported:
+            s.reported.add(seed)
+            s.out.warn(f"seed {seed} diverged at step {it} ({loss} became non-finite): "
+                       f"frozen, excluded from the means; the other seeds go on")
+    return train_means, steps_per_second
 
-    def evaluation(train_means: dict, steps_per_second):
-        keys = sharding.put(sharding.pad(eval_keys(config, step, num_seeds), layout), layout)
-        eval_metrics = evaluate(state, keys)
-        seed_metrics = {k: v for k, v in train_means.items() if k != "diverged"}
-        seed_metrics.update(eval_metrics)
-        rec = log_lib.record(step, step * steps_to_env, seed_metrics, status["diverged"],
-                             status["updates"], wall(), steps_per_second)
-        log.log(rec)
-        done = step - start_step
-        elapsed = time.time() - t_loop - compile_seconds[0]
-        eta = (total - step) * elapsed / done if done > 0 else None
-        out.info(console_lib.eval_line(rec, eta, groups))
-        for line in console_lib.group_lines(rec, groups):
-            out.info(line)
-        return rec
 
-    out.start_bar(total, min(step, total))
+def _train(s: _Session) -> int | None:
+    """Trains to `num_train_steps` in chunks of `eval_every`: after each, an evaluation and, when
+    due, a checkpoint (written in the background). None when done; the exit status of a Ctrl-C
+    (130) or of a full or unwritable disk (4, one line) otherwise."""
+    config, out = s.config, s.out
+    start_step, total = s.step, config.num_train_steps
+    out.start_bar(total, min(s.step, total))
     doing = "writing metrics.jsonl at step 0"
-    t_loop = time.time()
-    t_checkpoint = t_loop  # when the last save began (checkpoint_minutes)
+    s.t_loop = time.time()
+    t_checkpoint = s.t_loop  # when the last save began (checkpoint_minutes)
     try:
-        if step == 0 and log.lines == 0:
-            last_rec = evaluation({}, None)
-        while step < total:
-            n = min(config.eval_every, total - step)
-            if n not in compiled:
-                t0 = time.time()
-                fn = trainer.sweep_chunk(n, sharding=layout.sharding)
-                # compiled ahead of time, so that steps/s and the ETA leave compilation out
-                with phase(guard, out, f"compiling the train step (a chunk of {n} train "
-                                       f"steps)"):
-                    compiled[n] = fn.lower(state).compile() if hasattr(fn, "lower") else fn
-                compile_seconds[0] += time.time() - t0
-            t0 = time.time()
-            state, metrics = compiled[n](state)
-            checkpointer.check()  # a save that failed in the background stops the run here
-            train_means = {k: v.mean(axis=1) for k, v in sharding.gather(metrics, layout).items()}
-            step += n
-            sps = n / max(time.time() - t0, 1e-9)
-            status = seed_status(state, layout)
-            for seed, it, loss in divergence(status, trainer.diverged_loss_names):
-                if seed not in reported:
-                    reported.add(seed)
-                    out.warn(f"seed {seed} diverged at step {it} ({loss} became non-finite): "
-                             f"frozen, excluded from the means; the other seeds go on")
-            doing = f"writing metrics.jsonl at step {step}"
-            last_rec = evaluation(train_means, sps)
-            out.advance(n, "" if groups else console_lib.headline(last_rec))
-            due = checkpoint_due(config, step, last_checkpoint, time.time() - t_checkpoint)
+        if s.step == 0 and s.log.lines == 0:
+            s.last_rec = _evaluation(s, {}, None, start_step)
+        while s.step < total:
+            n = min(config.eval_every, total - s.step)
+            train_means, steps_per_second = _train_chunk(s, n)
+            doing = f"writing metrics.jsonl at step {s.step}"
+            s.last_rec = _evaluation(s, train_means, steps_per_second, start_step)
+            out.advance(n, "" if s.groups else console_lib.headline(s.last_rec))
+            due = checkpoint_due(config, s.step, s.last_checkpoint, time.time() - t_checkpoint)
             if jax.process_count() > 1:  # the processes save together: process 0's clock decides
                 due = bool(multihost_utils.broadcast_one_to_all(np.int32(due)))
             if due:
                 # blocks for the copy to host memory only; written in the background
-                doing = f"saving the checkpoint of step {step}"
+                doing = f"saving the checkpoint of step {s.step}"
                 t_checkpoint = time.time()
-                checkpointer.save(step, state, config=config, wall_seconds=wall(),
-                                  metrics_lines=log.lines)
-                last_checkpoint = step
-        checkpointer.wait()  # the last save
+                s.checkpointer.save(s.step, s.state, config=config, wall_seconds=s.wall(),
+                                    metrics_lines=s.log.lines)
+                s.last_checkpoint = s.step
+        s.checkpointer.wait()  # the last save
     except KeyboardInterrupt:
         out.close_bar()
-        log.close()
-        failed = _finish_saves(checkpointer)  # the save in flight is completed, not abandoned
-        if primary:
-            print(interrupted_line(step, latest_complete(), failed, workdir), file=sys.stderr,
-                  flush=True)
+        s.log.close()
+        failed = _finish_saves(s.checkpointer)  # the save in flight is completed, not abandoned
+        if sharding.is_primary():
+            print(interrupted_line(s.step, s.latest_complete(), failed, s.workdir),
+                  file=sys.stderr, flush=True)
         return EXIT_INTERRUPTED
     except Exception as e:  # noqa: BLE001 - a full or unwritable disk mid-run: one line, exit 4
         problem = io_error(e)
         if problem is None:
-            _finish_saves(checkpointer)  # the workdir's lock is released after the save ends
+            _finish_saves(s.checkpointer)  # the workdir's lock is released after the save ends
             raise
         out.close_bar()
         try:
-            log.close()
+            s.log.close()
         except Exception:  # noqa: BLE001 - the disk is still full
             pass
-        failed = _finish_saves(checkpointer)
+        failed = _finish_saves(s.checkpointer)
         failed = e if isinstance(e, ckpt_lib.SaveFailed) else failed
         if failed is not None:  # a save that failed in the background, named by its step
             doing = f"saving the checkpoint of step {failed.step}"
             problem = io_error(failed) or problem
-        print(f"vdx.run: error: {disk_full_line(workdir, problem, doing, latest_complete(), log)}",
-              file=sys.stderr, flush=True)
+        line = disk_full_line(s.workdir, problem, doing, s.latest_complete(), s.log)
+        print(f"vdx.run: error: {line}", file=sys.stderr, flush=True)
         return EXIT_IO
     out.close_bar()
-    log.close()
-    checkpointer.close()
+    s.log.close()
+    s.checkpointer.close()
+    return None
 
-    if last_rec is None:
-        recs = log_lib.read_metrics(log.path) if os.path.exists(log.path) else []
+
+def _final_line(s: _Session) -> int:
+    """The run's last line (steps, updates, wall clock, the final evaluation's headline or the
+    grid's per-setting lines, diverged seeds) and its exit status: 0, or 3 with diverged seeds."""
+    last_rec = s.last_rec
+    if last_rec is None:  # nothing trained in this session: the log's last record
+        recs = log_lib.read_metrics(s.log.path) if os.path.exists(s.log.path) else []
         last_rec = recs[-1] if recs else {}
-    diverged = divergence(status, trainer.diverged_loss_names)
-    if not primary:
+    diverged = divergence(s.status, s.trainer.diverged_loss_names)
+    if not sharding.is_primary():
         return EXIT_DIVERGED if diverged else EXIT_OK
+    num_seeds = s.config.num_seeds
     kept = num_seeds - len(diverged)
-    headline = (f"{kept} seed(s) of {len(groups)} grid settings: per setting above" if groups
+    headline = (f"{kept} seed(s) of {len(s.groups)} grid settings: per setting above" if s.groups
                 else f"{console_lib.headline(last_rec) or 'no evaluation'} (mean of {kept} "
                      f"seed(s))")
-    summary = (f"{step} train steps ({step * steps_to_env} env steps, "
-               f"{int(np.max(status['updates']))} gradient updates) in {wall():.1f} s; "
-               f"{headline}; workdir {workdir}")
-    for line in console_lib.group_lines(last_rec, groups, prefix="vdx.run: grid setting "):
+    summary = (f"{s.step} train steps ({s.step * s.steps_to_env} env steps, "
+               f"{int(np.max(s.status['updates']))} gradient updates) in {s.wall():.1f} s; "
+               f"{headline}; workdir {s.workdir}")
+    for line in console_lib.group_lines(last_rec, s.groups, prefix="vdx.run: grid setting "):
         print(line, flush=True)
     if diverged:
-        which = ", ".join(f"seed {s} at step {it} ({loss})" for s, it, loss in diverged)
+        which = ", ".join(f"seed {seed} at step {it} ({loss})" for seed, it, loss in diverged)
         print(f"vdx.run: finished with {len(diverged)} of {num_seeds} seed(s) diverged ({which}; "
               f"excluded from the means): {summary}", flush=True)
         return EXIT_DIVERGED
