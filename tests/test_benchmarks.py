@@ -1,6 +1,7 @@
 """The pure parts of the benchmark scripts: throughput.py's variants and profile_step.py's
-attribution of device kernels to named scopes."""
+attribution of device kernels to named scopes, plot_fetch_seeds.py's rows and collapse marks."""
 
+import json
 import os
 import sys
 
@@ -8,6 +9,7 @@ import pytest
 from conftest import REPO
 
 sys.path.insert(0, os.path.join(REPO, "benchmarks"))
+import plot_fetch_seeds  # noqa: E402
 import profile_step  # noqa: E402
 import throughput  # noqa: E402
 
@@ -38,3 +40,26 @@ def test_kernels_count_towards_the_innermost_named_scope():
     assert summary["scopes"]["copy (xla)"]["kernels"] == 1
     # busy time is the union of the intervals: [0, 15] and [30, 34]
     assert profile_step.busy_seconds(events[:3]) == pytest.approx(19e-6)
+
+
+def test_fetch_seed_rows_take_the_record_at_the_mark_and_flag_collapsed_critics(tmp_path):
+    recs = [{"step": 0, "env_steps": 0, "eval_success_final/seeds": [0.0, 0.0]}]
+    for step, success, q_max, sat in ((1, [0.2, 0.0], [-3.0, -49.5], [0.0, 0.9]),
+                                      (2, [0.95, 0.0], [-2.0, -49.9], [0.0, 1.0]),
+                                      (3, [1.0, 0.0], [-1.0, -50.0], [0.0, 1.0])):
+        recs.append({"step": step, "env_steps": step * 500_000,
+                     "eval_success_final/seeds": success, "q_max/seeds": q_max,
+                     "critic_saturation/seeds": sat})
+    path = tmp_path / "metrics.jsonl"
+    path.write_text("".join(json.dumps(r) + "\n" for r in recs))
+    out = tmp_path / "rows.json"
+    plot_fetch_seeds.main(["--run", f"her:preset={path}", "--out", str(tmp_path / "p.png"),
+                           "--json", str(out)])
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["learner"], r["variant"], r["seed"], r["env_steps"], r["success_final"])
+            for r in rows] == [("her", "preset", 0, 1_000_000, 0.95),
+                               ("her", "preset", 1, 1_000_000, 0.0)]
+    c = plot_fetch_seeds.seed_curves(str(path))
+    assert not plot_fetch_seeds.collapsed(c["q_max"][0], c["saturation"][0])
+    assert plot_fetch_seeds.collapsed(c["q_max"][1], c["saturation"][1])
+    assert (tmp_path / "p.png").stat().st_size > 0

@@ -1,0 +1,105 @@
+"""Per-seed FetchPush curves of the critic-collapse comparison (issue 23): success at the final
+step against env steps per seed, one panel per (learner, variant) run, each seed's line marked
+where its critic is collapsed (Q's max at or below -49, or more than half of the tanh heads'
+Q values saturated); writes the rows of benchmarks/results/fetch_push_seeds.json (the record
+nearest below MARK env steps per seed, or the last one where the run is shorter: `env_steps`
+says which) and prints a markdown table per run.
+
+    python benchmarks/plot_fetch_seeds.py --run "her:preset=PATH/metrics.jsonl" \
+        --run "her:clip49=PATH/metrics.jsonl" --out benchmarks/results/fetch_push_seeds.png \
+        --json benchmarks/results/fetch_push_seeds.json [--mark 1000000]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+METRIC = "eval_success_final"
+
+
+def seed_curves(path: str) -> dict:
+    """env_steps, success (per seed), q_max and critic_saturation (per seed; None where the
+    learner does not log them) of every evaluation record after training began."""
+    rows = [json.loads(line) for line in open(path) if line.strip()]
+    rows = [r for r in rows if f"{METRIC}/seeds" in r]
+    trained = [r for r in rows if "q_max/seeds" in r or r["step"] > 0]
+    n = len(rows[0][f"{METRIC}/seeds"])
+    col = lambda r, key, i: (r.get(f"{key}/seeds") or [None] * n)[i]
+    return {"env_steps": [r["env_steps"] for r in rows],
+            "success": [[r[f"{METRIC}/seeds"][i] for r in rows] for i in range(n)],
+            "q_max": [[col(r, "q_max", i) for r in trained] for i in range(n)],
+            "saturation": [[col(r, "critic_saturation", i) for r in trained] for i in range(n)],
+            "trained_steps": [r["env_steps"] for r in trained]}
+
+
+def collapsed(q_max, saturation) -> bool:
+    """The last record's critic: Q's max at or below -49, or more than half saturated."""
+    q = q_max[-1] if q_max else None
+    s = saturation[-1] if saturation else None
+    return (q is not None and q <= -49.0) or (s is not None and s > 0.5)
+
+
+def rows_at(label: str, c: dict, mark: int) -> list[dict]:
+    learner, _, variant = label.partition(":")
+    steps = c["env_steps"]
+    idx = max([i for i, s in enumerate(steps) if s <= mark] or [0])
+    return [{"learner": learner, "variant": variant or "preset", "seed": seed,
+             "env_steps": int(steps[idx]), "success_final": success[idx]}
+            for seed, success in enumerate(c["success"])]
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--run", action="append", required=True,
+                   help='"LEARNER:VARIANT=PATH" (a metrics.jsonl)')
+    p.add_argument("--out", required=True, help="the PNG")
+    p.add_argument("--json", help="the rows file (fetch_push_seeds.json)")
+    p.add_argument("--mark", type=int, default=1_000_000, help="env steps per seed of the rows")
+    args = p.parse_args(argv)
+    runs = []
+    for spec in args.run:
+        label, sep, path = spec.partition("=")
+        if not sep or ":" not in label:
+            p.error(f'--run {spec!r}: expected "LEARNER:VARIANT=PATH"')
+        runs.append((label, seed_curves(path)))
+    fig, axes = plt.subplots(1, len(runs), figsize=(4 * len(runs), 3.2), sharey=True,
+                             squeeze=False)
+    rows = []
+    for ax, (label, c) in zip(axes[0], runs):
+        for seed, success in enumerate(c["success"]):
+            dead = collapsed(c["q_max"][seed], c["saturation"][seed])
+            ax.plot(c["env_steps"], success, lw=1, ls="--" if dead else "-",
+                    label=f"seed {seed}" + (" (collapsed)" if dead else ""))
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("env steps per seed")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+        rows += rows_at(label, c, args.mark)
+        finals = [s[-1] for s in c["success"]]
+        qs = [q[-1] for q in c["q_max"]]
+        sats = [s[-1] for s in c["saturation"]]
+        print(f"\n{label}: {c['env_steps'][-1]} env steps per seed, "
+              f"{sum(f >= 0.9 for f in finals)} of {len(finals)} seeds >= 0.9")
+        print("| seed | success_final | q_max | critic_saturation | collapsed |")
+        print("|---|---|---|---|---|")
+        for seed, (f, q, s) in enumerate(zip(finals, qs, sats)):
+            fmt = lambda v: "-" if v is None else f"{v:.3g}"
+            print(f"| {seed} | {fmt(f)} | {fmt(q)} | {fmt(s)} | "
+                  f"{'yes' if collapsed(c['q_max'][seed], c['saturation'][seed]) else 'no'} |")
+    axes[0][0].set_ylabel("success at the final step")
+    fig.tight_layout()
+    fig.savefig(args.out, dpi=120)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"mark_env_steps": args.mark, "rows": rows}, f, indent=1)
+            f.write("\n")
+
+
+if __name__ == "__main__":
+    main()
