@@ -36,6 +36,8 @@ git rev-parse --short HEAD 2>/dev/null | tee "$out/commit.txt"
 # Humanoid recording in the full 348-D observation is too large for OUT)
 declare -A NONEXPLOITABLE=([halfcheetah]=HalfCheetah-NonExploitable [humanoid]=Humanoid-NonExploitable)
 declare -A ENV_NAME=([halfcheetah]=HalfCheetah [humanoid]=Humanoid)
+# the observation the VDI config's env has (Humanoid: + the previous action, 60-D)
+declare -A NONEXPLOITABLE_KWARGS=([halfcheetah]='{}' [humanoid]='{"previous_action": true}')
 
 expert() {  # TASK SECONDS SEEDS: train, then record the best seed
   local task=$1 secs=$2 seeds=$3 run="$WORK/$1" log="$WORK/$1.log" status best
@@ -60,7 +62,7 @@ expert() {  # TASK SECONDS SEEDS: train, then record the best seed
     python3 -m vdx.demos record --expert "$run" --episodes "$EPISODES" \
       --out "$WORK/${task}_expert_demos.npz" --force >> "$log" 2>&1 &&
       python3 -m vdx.demos reobserve "$WORK/${task}_expert_demos.npz" --env "${NONEXPLOITABLE[${task%_ppo}]}" \
-        --out "$out/${task}_nonexploitable.npz" --force >> "$log" 2>&1 &&
+        --env-kwargs "${NONEXPLOITABLE_KWARGS[${task%_ppo}]}" --out "$out/${task}_nonexploitable.npz" --force >> "$log" 2>&1 &&
       python3 -m vdx.demos info "$out/${task}_nonexploitable.npz" --trajectories >> "$log" 2>&1
   elif [ -d "$run/checkpoints" ]; then
     best=$(python3 -c "
@@ -72,7 +74,7 @@ print(max(range(len(seeds)), key=lambda i: seeds[i]))" 2>> "$log" || echo 0)
     python3 -m vdx.demos record --expert "$run" --seed-index "$best" --episodes "$EPISODES" \
       --out "$WORK/${task}_expert_demos.npz" --force >> "$log" 2>&1 &&
       python3 -m vdx.demos reobserve "$WORK/${task}_expert_demos.npz" --env "${NONEXPLOITABLE[$task]}" \
-        --out "$out/${task}_nonexploitable.npz" --force >> "$log" 2>&1 &&
+        --env-kwargs "${NONEXPLOITABLE_KWARGS[$task]}" --out "$out/${task}_nonexploitable.npz" --force >> "$log" 2>&1 &&
       python3 -m vdx.demos info "$out/${task}_nonexploitable.npz" --trajectories >> "$log" 2>&1
   fi
   tail -c 2000000 "$log" > "$out/${task}_expert.log"
