@@ -63,7 +63,9 @@ def test_smoke_variant_trains(path, tmp_path):
     workdir = str(tmp_path / "run")
     # fast_compile: XLA:CPU optimisation off (compiles ~3x faster); this checks that the config
     # trains end to end, not how fast
-    proc = run_cli("vdx.run", "--config", f"{path}:smoke", "--workdir", workdir, timeout=300,
+    # Humanoid's smoke runs take 5-9 minutes on a 2-core CPU (heavy, outside the CI command)
+    timeout = 900 if _env_name(path).startswith("Humanoid") else 300
+    proc = run_cli("vdx.run", "--config", f"{path}:smoke", "--workdir", workdir, timeout=timeout,
                    fast_compile=True)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     config = log_lib.read_config(workdir)

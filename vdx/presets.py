@@ -344,6 +344,25 @@ def pointmass_gail() -> ml_collections.ConfigDict:
     return c
 
 
+def locomotion_bc(task: str) -> ml_collections.ConfigDict:
+    """Behaviour cloning from the VDI configs' single demonstration (issue 25: the floor every
+    imitation method must beat): the same env, file and trajectory, its 50 states every 20th
+    from step 10 with their actions (s_t, a_t), the VDI policy network (400-300 leaky ReLU).
+    The paper states no BC settings (spec section 6): Adam 1e-3, batch 256 drawn from the 50
+    pairs, 20k updates (a 400-300 network fits 50 pairs long before). The 100 envs only run
+    the evaluation's policy for the visited-state diagnostic; the replay is small (200k)."""
+    c = locomotion_vdi(task)
+    c = _learner_defaults(c, "bc")
+    c.name = f"{task}_bc"
+    c.demos.variant = "states"  # pairs (s_t, a_t)
+    c.optimizer = "adam"
+    c.actor_lr = 1e-3
+    c.num_train_steps = 2_000  # x 10 updates
+    c.replay_size = 200_000
+    c.eval_every = 200  # train steps: 2k updates
+    return c
+
+
 # GAIL on the non-exploitable locomotion envs: the same env, demonstrations and selection as
 # LOCOMOTION_VDI; HalfCheetah's discriminator on (s, a) pairs as the authors' baselines GAIL,
 # Humanoid's on (s_{t+1}, a_t) through the previous-action observation (pairs of a
