@@ -22,9 +22,9 @@ def _env_name(path: str) -> str:
 
 
 # Locomotion smoke runs beyond one per env family also run outside the CI command (the suite's
-# 30-minute budget on 2 cores): halfcheetah_vdi trains in CI; the td3 expert and gail configs on
-# HalfCheetah run with -m heavy (their learners are trained in CI on the point mass).
-HEAVY_SMOKE = ("halfcheetah_expert.py", "halfcheetah_gail.py")
+# 30-minute budget on 2 cores): halfcheetah_vdi trains in CI; the td3 expert, bc and gail configs
+# on HalfCheetah run with -m heavy (their learners are trained in CI on the point mass).
+HEAVY_SMOKE = ("halfcheetah_bc.py", "halfcheetah_expert.py", "halfcheetah_gail.py")
 
 
 def _smoke_marks(path: str) -> list:
