@@ -1,0 +1,54 @@
+"""The expert demonstrations shipped in demos/ (issue 22): each validates against the env it names,
+meets its expert target on every trajectory, and its stored rewards are the standard reward of
+its recorded physics; the VDI config that names it selects its 50 states from it."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from conftest import REPO
+
+from vdx import checks, cli, demofile
+from vdx.agents import imitation
+
+# file -> (env, full episode length, minimum return of every trajectory, the config naming it)
+SHIPPED = {
+    "demos/halfcheetah_nonexploitable.npz": ("HalfCheetah-NonExploitable", 1000, 6000.0,
+                                             "experiments/halfcheetah_vdi.py"),
+}
+HALFCHEETAH_DT = 0.05  # 5 frames of 0.01 s (gymnasium v5)
+
+
+@pytest.mark.parametrize("path", sorted(SHIPPED))
+def test_shipped_demonstrations_validate_and_meet_the_expert_target(path):
+    env_name, length, min_return, _ = SHIPPED[path]
+    demos = demofile.load(os.path.join(REPO, path))  # validates against the env it names
+    assert demos.env_name == env_name
+    assert demos.num_trajectories >= 16  # Figure 3's largest GAIL selection is 16 x 50
+    assert np.all(demos.lengths == length), demos.lengths  # full episodes, no fall
+    assert np.all(demos.returns >= min_return), demos.returns
+    np.testing.assert_allclose(demos.returns, demos.rewards.sum(axis=1), rtol=1e-5)
+    assert "expert" in demos.source or "brax PPO" in demos.source, demos.source
+    assert os.path.getsize(os.path.join(REPO, path)) < 8 * 2 ** 20  # a few MB
+
+
+def test_shipped_halfcheetah_rewards_are_the_standard_reward_of_its_physics():
+    """reward_t = (x_{t+1} - x_t) / dt - 0.1 |a_t|^2 (gymnasium v5 HalfCheetah) from the stored
+    qpos (T + 1 states per trajectory): the returns are the true reward, not a relabelled one."""
+    demos = demofile.load(os.path.join(REPO, "demos/halfcheetah_nonexploitable.npz"),
+                          check_env=False)
+    x = demos.qpos[:, :, 0]
+    reward = (x[:, 1:] - x[:, :-1]) / HALFCHEETAH_DT - 0.1 * np.sum(demos.actions ** 2, -1)
+    np.testing.assert_allclose(reward, demos.rewards, atol=1e-3)
+
+
+@pytest.mark.parametrize("path", sorted(SHIPPED))
+def test_the_config_naming_a_shipped_file_selects_its_50_states(path):
+    config, _, _ = cli.parse_args(["--config", os.path.join(REPO, SHIPPED[path][3])])
+    assert config.demos.path == path
+    env = checks.make_env(config)
+    selected = imitation.load_demonstrations(config, env)  # the path resolved in the repository
+    assert selected.states.shape[0] == 50
+    assert selected.mean_return >= SHIPPED[path][2]
