@@ -60,6 +60,69 @@ def test_ctrl_c_during_the_first_compile_is_one_line_and_130(tmp_path):
     assert (workdir / "vdx.lock").read_text() == ""  # released
 
 
+# A train chunk as the loop runs it: a guarded run, a deferred block around a native call that
+# lasts ITERATIONS matmuls (compiled before the block), and what the main thread saw afterwards.
+_CHUNK_SCRIPT = """
+import sys
+import jax, jax.numpy as jnp
+from vdx import interrupt
+iterations = int(sys.argv[1])
+chunk = jax.jit(lambda x: jax.lax.fori_loop(0, iterations, lambda i, y: jnp.tanh(y @ y), x))
+x = jnp.full((512, 512), 0.01)
+chunk = chunk.lower(x).compile()
+with interrupt.Guard(lambda phase: f"vdx.run: interrupted while {phase}") as guard:
+    try:
+        with guard.deferred("vdx.run: stopping when the chunk ends", "training to step 9"):
+            print("chunk", flush=True)
+            chunk(x).block_until_ready()
+        print("chunk ended", flush=True)
+    except KeyboardInterrupt:
+        print("KeyboardInterrupt after the chunk", flush=True)
+"""
+
+
+def _chunk(iterations: int) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-c", _CHUNK_SCRIPT, str(iterations)], cwd=REPO,
+                            env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    assert proc.stdout.readline() == "chunk\n", proc.stderr.read()
+    time.sleep(0.3)  # inside the native call
+    return proc
+
+
+def test_ctrl_c_during_a_train_chunk_says_at_once_that_it_stops_when_the_chunk_ends():
+    """The first SIGINT during a train chunk (a native call of minutes on a CPU) prints the notice
+    at once, while the chunk still runs, and is a KeyboardInterrupt (the loop's interrupted-at-step
+    line) when the chunk returns."""
+    proc = _chunk(1_000)  # seconds
+    try:
+        proc.send_signal(signal.SIGINT)
+        assert proc.stderr.readline() == "vdx.run: stopping when the chunk ends\n"
+        assert proc.poll() is None  # the notice came while the chunk ran
+        out, err = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert out == "KeyboardInterrupt after the chunk\n" and err == "", (out, err)
+
+
+def test_a_second_ctrl_c_during_a_train_chunk_stops_at_once_with_status_130():
+    """A second SIGINT ends the process at once (the chunk would run for minutes) with status 130
+    and the interrupted line naming the phase."""
+    proc = _chunk(1_000_000)  # many minutes
+    try:
+        proc.send_signal(signal.SIGINT)
+        assert proc.stderr.readline() == "vdx.run: stopping when the chunk ends\n"
+        t0 = time.time()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert time.time() - t0 < 30
+    assert proc.returncode == 130, err
+    assert out == "" and err == "vdx.run: interrupted while training to step 9\n", (out, err)
+
+
 def _refused(argv, capsys) -> tuple[str, str]:
     """(stdout, the one error line) of a command the runner refuses."""
     from vdx import cli, loop

@@ -7,8 +7,11 @@ compiler's traceback and could crash the interpreter at shutdown (Segmentation f
 first evaluation) are `Guard.native(phase)` blocks: there a watcher thread, woken by the signal
 itself (`signal.set_wakeup_fd`), runs the `on_exit` callbacks (the workdir lock, a save in
 flight), prints `message(phase)` and ends the process with `os._exit(130)` at once. Outside
-those blocks (the train chunks) the signal is a KeyboardInterrupt as usual, which the loop turns
-into its interrupted-at-step line."""
+those blocks the signal is a KeyboardInterrupt as usual, which the loop turns into its
+interrupted-at-step line. A train chunk is a `Guard.deferred(notice, phase)` block: the main
+thread waits in native code until the chunk ends (minutes on a CPU), so the first signal prints
+`notice` at once and becomes the KeyboardInterrupt when the chunk returns; a second one ends the
+process at once, like a signal in a native phase."""
 
 from __future__ import annotations
 
@@ -32,6 +35,8 @@ class Guard:
         self.message = message  # phase -> the line printed on stderr
         self.on_exit: list = []  # callables run (in order, errors ignored) before exiting
         self.phase: str | None = None
+        self._deferred: tuple[str, str] | None = None  # (notice, phase) of a deferred block
+        self._deferred_signals = 0
         self._lock = threading.Lock()
         self._saved = None
 
@@ -65,6 +70,18 @@ class Guard:
         finally:
             self.phase = before
 
+    @contextlib.contextmanager
+    def deferred(self, notice: str, phase: str):
+        """Inside: the first signal prints `notice` on stderr at once and is a KeyboardInterrupt
+        when the main thread next runs Python (the block's native call returned); a second one
+        ends the process at once with `message(phase)` and status 130."""
+        before = self._deferred
+        self._deferred, self._deferred_signals = (notice, phase), 0
+        try:
+            yield
+        finally:
+            self._deferred = before
+
     def _handler(self, signum, frame):
         if self.phase is not None:
             self._exit(self.phase)  # the watcher may not have run yet
@@ -76,9 +93,17 @@ class Guard:
                 data = os.read(read, 64)
                 if not data:
                     return
-                phase = self.phase
-                if phase is not None and any(b in SIGNALS for b in data):
+                signals = sum(b in SIGNALS for b in data)
+                phase, deferred = self.phase, self._deferred
+                if signals and phase is not None:
                     self._exit(phase)
+                elif signals and deferred is not None:
+                    notice, deferred_phase = deferred
+                    if self._deferred_signals == 0:
+                        os.write(2, (notice + "\n").encode())
+                    self._deferred_signals += signals
+                    if self._deferred_signals >= 2:
+                        self._exit(deferred_phase)
         finally:
             os.close(read)
 

@@ -456,9 +456,16 @@ def _train_chunk(s: _Session, n: int) -> tuple[dict, float]:
             s.compiled[n] = fn.lower(s.state).compile() if hasattr(fn, "lower") else fn
         s.compile_seconds += time.time() - t0
     t0 = time.time()
-    s.state, metrics = s.compiled[n](s.state)
-    s.checkpointer.check()  # a save that failed in the background stops the run here
-    train_means = {k: v.mean(axis=1) for k, v in sharding.gather(metrics, s.layout).items()}
+    end = s.step + n
+    saved = s.latest_complete()
+    kept = f"the latest checkpoint is step {saved}" if saved >= 0 else "no checkpoint yet"
+    notice = (f"vdx.run: stopping when the train chunk in progress ends at step {end}; Ctrl-C "
+              f"again to stop now ({kept})")
+    with s.guard.deferred(notice, f"training to step {end}"):
+        s.state, metrics = s.compiled[n](s.state)
+        s.checkpointer.check()  # a save that failed in the background stops the run here
+        metrics = sharding.gather(metrics, s.layout)  # waits for the chunk
+    train_means = {k: v.mean(axis=1) for k, v in metrics.items()}
     s.step += n
     steps_per_second = n / max(time.time() - t0, 1e-9)
     s.status = seed_status(s.state, s.layout)
