@@ -1,5 +1,6 @@
 """The pure parts of the benchmark scripts: throughput.py's variants and profile_step.py's
-attribution of device kernels to named scopes, plot_fetch_seeds.py's rows and collapse marks."""
+attribution of device kernels to named scopes, plot_fetch_seeds.py's rows and collapse marks,
+plot_one_demo.py's rows."""
 
 import json
 import os
@@ -10,6 +11,7 @@ from conftest import REPO
 
 sys.path.insert(0, os.path.join(REPO, "benchmarks"))
 import plot_fetch_seeds  # noqa: E402
+import plot_one_demo  # noqa: E402
 import profile_step  # noqa: E402
 import throughput  # noqa: E402
 
@@ -63,3 +65,31 @@ def test_fetch_seed_rows_take_the_record_at_the_mark_and_flag_collapsed_critics(
     assert not plot_fetch_seeds.collapsed(c["q_max"][0], c["saturation"][0])
     assert plot_fetch_seeds.collapsed(c["q_max"][1], c["saturation"][1])
     assert (tmp_path / "p.png").stat().st_size > 0
+
+
+def test_one_demo_rows_are_each_seeds_last_evaluation_with_falls_where_logged(tmp_path, capsys):
+    def run(name, recs):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+        return str(tmp_path / name)
+    vdi = run("vdi", [{"step": s, "env_steps": s * 1000, "wall_seconds": 60.0 * s,
+                       "eval_normalized_return/seeds": [0.1 * s, 0.2 * s],
+                       "eval_fall_fraction/seeds": [1.0 / (s + 1), 0.0]} for s in range(4)])
+    bc = run("bc", [{"step": 0, "env_steps": 0, "train_reward": -1.0},  # no evaluation: skipped
+                    {"step": 2, "env_steps": 2000, "wall_seconds": 5.0,
+                     "eval_normalized_return/seeds": [0.05]}])
+    out = tmp_path / "rows.json"
+    assert plot_one_demo.main(["--run", f"humanoid:vdi={vdi}", "--run", f"humanoid:bc={bc}",
+                               "--out", str(tmp_path / "p.png"), "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert rows == [
+        {"env": "humanoid", "learner": "vdi", "seed": 0, "env_steps": 3000,
+         "return_fraction": 0.3, "fall_fraction": 0.25},
+        {"env": "humanoid", "learner": "vdi", "seed": 1, "env_steps": 3000,
+         "return_fraction": 0.6, "fall_fraction": 0.0},
+        {"env": "humanoid", "learner": "bc", "seed": 0, "env_steps": 2000,
+         "return_fraction": 0.05}]
+    assert "| bc | 0 | 2,000 | 0.050 | - |" in capsys.readouterr().out
+    assert (tmp_path / "p.png").stat().st_size > 0
+    with pytest.raises(SystemExit, match="accepted: ENV:LEARNER=RUN_DIR"):
+        plot_one_demo.main(["--run", vdi])
