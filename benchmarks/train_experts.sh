@@ -9,7 +9,8 @@
 #       default tasks: halfcheetah:420:3 humanoid:480:3; TASK humanoid_ppo (or halfcheetah_ppo)
 #       trains with brax's PPO instead (vdx/brax_ppo.py; SEEDS ignored, PPO_ARGS passed on)
 #   env: WORK (default /root/vdx-experts; runs resume from WORK/TASK when called again on the
-#        same machine), EPISODES (recorded per task, default 20), VARIANT (":smoke" for a CPU
+#        same machine; a PPO task without one resumes from CARRIED/TASK_run.tgz, default
+#        .runs, the OUT_DIR/TASK_run.tgz of an earlier session), EPISODES (recorded per task, default 20), VARIANT (":smoke" for a CPU
 #        check of this script), EXTRA (more --config overrides for every run)
 #
 # Every run is cut by SIGINT at its budget: it keeps its latest checkpoint (one every
@@ -23,6 +24,7 @@ EPISODES=${EPISODES:-20}
 VARIANT=${VARIANT:-}
 EXTRA=${EXTRA:-}
 PPO_ARGS=${PPO_ARGS:-}
+CARRIED=${CARRIED:-.runs}
 export PYTHONUNBUFFERED=1 JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$WORK/jax-cache}
 # two processes share the card: each takes what it needs, not 75% of it up front
@@ -40,15 +42,23 @@ declare -A ENV_NAME=([halfcheetah]=HalfCheetah [humanoid]=Humanoid)
 declare -A NONEXPLOITABLE_KWARGS=([halfcheetah]='{}' [humanoid]='{"previous_action": true}')
 
 expert() {  # TASK SECONDS SEEDS: train, then record the best seed
-  local task=$1 secs=$2 seeds=$3 run="$WORK/$1" log="$WORK/$1.log" status best
+  local task=$1 secs=$2 seeds=$3 run="$WORK/$1" log="$WORK/$1.log" status best latest
   echo "=== $(date -u +%FT%TZ) train $task for ${secs}s, $seeds seeds" >> "$log"
   if [ "${task%_ppo}" != "$task" ]; then  # brax PPO (vdx/brax_ppo.py): one policy, own budget
+    # a run brought back by an earlier session (OUT_DIR/TASK_run.tgz, kept in CARRIED and
+    # carried) resumes on a fresh machine: its record and latest checkpoint are a few MB
+    if [ ! -d "$run" ] && [ -f "$CARRIED/${task}_run.tgz" ]; then
+      mkdir -p "$run" && tar xzf "$CARRIED/${task}_run.tgz" -C "$run" &&
+        echo "=== resumed from $CARRIED/${task}_run.tgz" >> "$log"
+    fi
     # shellcheck disable=SC2086
     timeout -s INT -k 60 $((secs + 120)) python3 -m vdx.brax_ppo train --env "${ENV_NAME[${task%_ppo}]}" \
       --out "$run" --seconds "$secs" $PPO_ARGS >> "$log" 2>&1
     status=$?
     echo "=== $(date -u +%FT%TZ) train $task exit $status" >> "$log"
     [ -f "$run/brax_ppo.json" ] && cp "$run/brax_ppo.json" "$out/${task}_expert_run.json"
+    latest=$(ls "$run/checkpoints" 2>/dev/null | sort -n | tail -1)
+    [ -n "$latest" ] && tar czf "$out/${task}_run.tgz" -C "$run" brax_ppo.json "checkpoints/$latest"
   else
   # shellcheck disable=SC2086
   timeout -s INT -k 60 "$secs" python3 -m vdx.run --config "experiments/${task}_expert.py$VARIANT" \
