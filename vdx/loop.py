@@ -384,9 +384,9 @@ def _open_session(config, workdir, out, layout, guard, trainer, abstract, t_sess
         if primary and had_config:
             # the run keeps its own config.json; a resume is recorded beside it
             log_lib.record_resume(workdir, step, command, log_lib.read_config(workdir), config)
-        steps_to_env = config.num_envs * config.env_steps_per_train_step
+        env_steps_done = step * config.num_envs * config.env_steps_per_train_step
         log = (log_lib.RunLog(workdir, config, resume_lines=lines,
-                              resume_env_steps=step * steps_to_env, console=out.info)
+                              resume_env_steps=env_steps_done, console=out.info)
                if primary else _UnwrittenLog(lines))
     except checks.RunError:
         raise
