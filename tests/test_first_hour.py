@@ -72,7 +72,7 @@ x = jnp.full((512, 512), 0.01)
 chunk = chunk.lower(x).compile()
 with interrupt.Guard(lambda phase: f"vdx.run: interrupted while {phase}") as guard:
     try:
-        with guard.deferred("vdx.run: stopping when the chunk ends", "training to step 9"):
+        with guard.deferred(lambda: "vdx.run: stopping when the chunk ends", "training to step 9"):
             print("chunk", flush=True)
             chunk(x).block_until_ready()
         print("chunk ended", flush=True)

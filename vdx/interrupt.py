@@ -10,7 +10,7 @@ flight), prints `message(phase)` and ends the process with `os._exit(130)` at on
 those blocks the signal is a KeyboardInterrupt as usual, which the loop turns into its
 interrupted-at-step line. A train chunk is a `Guard.deferred(notice, phase)` block: the main
 thread waits in native code until the chunk ends (minutes on a CPU), so the first signal prints
-`notice` at once and becomes the KeyboardInterrupt when the chunk returns; a second one ends the
+`notice()` at once and becomes the KeyboardInterrupt when the chunk returns; a second one ends the
 process at once, like a signal in a native phase."""
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ class Guard:
         self.message = message  # phase -> the line printed on stderr
         self.on_exit: list = []  # callables run (in order, errors ignored) before exiting
         self.phase: str | None = None
-        self._deferred: tuple[str, str] | None = None  # (notice, phase) of a deferred block
+        self._deferred = None  # (notice callable, phase) of a deferred block
         self._deferred_signals = 0
         self._lock = threading.Lock()
         self._saved = None
@@ -71,10 +71,11 @@ class Guard:
             self.phase = before
 
     @contextlib.contextmanager
-    def deferred(self, notice: str, phase: str):
-        """Inside: the first signal prints `notice` on stderr at once and is a KeyboardInterrupt
-        when the main thread next runs Python (the block's native call returned); a second one
-        ends the process at once with `message(phase)` and status 130."""
+    def deferred(self, notice, phase: str):
+        """Inside: the first signal prints `notice()` on stderr at once (made then: a save that
+        ended meanwhile counts) and is a KeyboardInterrupt when the main thread next runs Python
+        (the block's native call returned); a second one ends the process at once with
+        `message(phase)` and status 130."""
         before = self._deferred
         self._deferred, self._deferred_signals = (notice, phase), 0
         try:
@@ -100,7 +101,7 @@ class Guard:
                 elif signals and deferred is not None:
                     notice, deferred_phase = deferred
                     if self._deferred_signals == 0:
-                        os.write(2, (notice + "\n").encode())
+                        os.write(2, (notice() + "\n").encode())
                     self._deferred_signals += signals
                     if self._deferred_signals >= 2:
                         self._exit(deferred_phase)

@@ -457,10 +457,13 @@ def _train_chunk(s: _Session, n: int) -> tuple[dict, float]:
         s.compile_seconds += time.time() - t0
     t0 = time.time()
     end = s.step + n
-    saved = s.latest_complete()
-    kept = f"the latest checkpoint is step {saved}" if saved >= 0 else "no checkpoint yet"
-    notice = (f"vdx.run: stopping when the train chunk in progress ends at step {end}; Ctrl-C "
-              f"again to stop now ({kept})")
+
+    def notice() -> str:  # made when the signal comes: a save may have ended since
+        saved = s.latest_complete()
+        kept = f"the latest checkpoint is step {saved}" if saved >= 0 else "no checkpoint yet"
+        return (f"vdx.run: stopping when the train chunk in progress ends at step {end}; "
+                f"Ctrl-C again to stop now ({kept})")
+
     with s.guard.deferred(notice, f"training to step {end}"):
         s.state, metrics = s.compiled[n](s.state)
         s.checkpointer.check()  # a save that failed in the background stops the run here
