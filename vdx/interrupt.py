@@ -73,7 +73,7 @@ class Guard:
     @contextlib.contextmanager
     def deferred(self, notice, phase: str):
         """Inside: the first signal prints `notice()` on stderr at once (made then: a save that
-        ended meanwhile counts) and is a KeyboardInterrupt when the main thread next runs Python
+        ended meanwhile counts; "" prints nothing) and is a KeyboardInterrupt when the main thread next runs Python
         (the block's native call returned); a second one ends the process at once with
         `message(phase)` and status 130."""
         before = self._deferred
@@ -100,8 +100,9 @@ class Guard:
                     self._exit(phase)
                 elif signals and deferred is not None:
                     notice, deferred_phase = deferred
-                    if self._deferred_signals == 0:
-                        os.write(2, (notice() + "\n").encode())
+                    line = notice() if self._deferred_signals == 0 else ""
+                    if line:
+                        os.write(2, (line + "\n").encode())
                     self._deferred_signals += signals
                     if self._deferred_signals >= 2:
                         self._exit(deferred_phase)

@@ -459,6 +459,8 @@ def _train_chunk(s: _Session, n: int) -> tuple[dict, float]:
     end = s.step + n
 
     def notice() -> str:  # made when the signal comes: a save may have ended since
+        if not sharding.is_primary():
+            return ""  # process 0's line; the others say nothing
         saved = s.latest_complete()
         kept = f"the latest checkpoint is step {saved}" if saved >= 0 else "no checkpoint yet"
         return (f"vdx.run: stopping when the train chunk in progress ends at step {end}; "
