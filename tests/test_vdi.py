@@ -135,6 +135,32 @@ def test_learner_declares_gamma_to_the_n_offsets_and_the_exploration_switch():
     assert float(noise(jnp.float32(0.3), jnp.int32(10))) == pytest.approx(0.05)
 
 
+def test_locomotion_presets_use_the_authors_optimizer_and_initial_weights():
+    """vdi.py:173-182 steps every network with torch.optim.RMSprop (eps outside the square
+    root) and vdi_cheetah.py's networks start from torch.nn.Linear's default init; the learner
+    builds its critics' and actor's hidden layers with `config.network_init`."""
+    from vdx.presets import locomotion_vdi
+    for task in ("halfcheetah", "humanoid"):
+        c = locomotion_vdi(task)
+        assert (c.optimizer, c.network_init) == ("rmsprop_torch", "torch"), task
+    for init in ("flax", "torch"):
+        c = _pointmass_vdi(network_init=init)
+        state = train.make_train(c).learner.init(tuple(jax.random.split(jax.random.key(0), 2)),
+                                                 train.default_hparams(c))
+        for name, tree in (("critic", state.critic), ("actor", state.actor)):
+            hidden = [layer for layer in jax.tree_util.tree_leaves_with_path(tree)
+                      if "Dense_0" in jax.tree_util.keystr(layer[0])]
+            kernel = next(x for path, x in hidden if "kernel" in jax.tree_util.keystr(path))
+            bias = next(x for path, x in hidden if "bias" in jax.tree_util.keystr(path))
+            bound = 1.0 / math.sqrt(kernel.shape[-2])
+            if init == "torch":  # uniform in +-1/sqrt(fan_in), biases too
+                assert float(jnp.max(jnp.abs(kernel))) <= bound, name
+                assert float(jnp.max(jnp.abs(bias))) > 0.0, name
+            else:  # lecun normal (beyond the bound somewhere), zero biases
+                assert float(jnp.max(jnp.abs(kernel))) > bound, name
+                assert float(jnp.max(jnp.abs(bias))) == 0.0, name
+
+
 @pytest.mark.parametrize("smoothing", [0.0, 0.5])
 def test_update_regresses_the_critic_to_the_bound_at_s_a(smoothing):
     """One update at update 0 (F', d' refreshed to the fresh flows, which are standard normals):

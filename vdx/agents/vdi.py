@@ -111,14 +111,16 @@ def critic_loss_fn(kind: str):
 
 # ================================================================================ networks
 class GoalCritic(nn.Module):
-    """Q(s, a; s_bar) = MLP([s, a, s_bar - s]) / divisor; last layer N(0, 0.01), bias `bias`
-    (the authors' QNetwork: 400-400 leaky ReLU, bias -1 HalfCheetah, 0 Humanoid)."""
+    """Q(s, a; s_bar) = MLP([s, a, s_bar - s]) / divisor; hidden layers initialised as
+    `networks.dense` (`initializer`), last layer N(0, 0.01), bias `bias` (the authors' QNetwork:
+    400-400 leaky ReLU, torch's default init, bias -1 HalfCheetah, 0 Humanoid)."""
 
     hidden_sizes: Sequence[int] = (400, 400)
     activation: str = "leaky_relu"
     bias: float = -1.0
     divisor: float = 10.0
     precision: str = "global"  # vdx.precision.PRECISIONS
+    initializer: str = "flax"  # networks.INITS
 
     @nn.compact
     def __call__(self, state, action, goal):
@@ -126,7 +128,7 @@ class GoalCritic(nn.Module):
         dot_general = precision_lib.dot_general(self.precision)
         x = jnp.concatenate([state, action, goal - state], -1)
         for size in self.hidden_sizes:
-            x = act(nn.Dense(size, dot_general=dot_general)(x))
+            x = act(networks.dense(size, x.shape[-1], self.initializer, dot_general)(x))
         q = nn.Dense(1, dot_general=dot_general, kernel_init=nn.initializers.normal(0.01),
                      bias_init=nn.initializers.constant(self.bias))(x)[..., 0]
         return q / self.divisor
@@ -140,13 +142,14 @@ class TwinGoalCritic(nn.Module):
     bias: float = -1.0
     divisor: float = 10.0
     precision: str = "global"
+    initializer: str = "flax"
 
     @nn.compact
     def __call__(self, state, action, goal):
         twin = nn.vmap(GoalCritic, variable_axes={"params": 0}, split_rngs={"params": True},
                        in_axes=None, out_axes=0, axis_size=2)
         return twin(self.hidden_sizes, self.activation, self.bias, self.divisor,
-                    self.precision)(state, action, goal)
+                    self.precision, self.initializer)(state, action, goal)
 
 
 @struct.dataclass
@@ -186,12 +189,13 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     c, v = config, config.vdi
     demos = load_demonstrations(c, env)
     actor = networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation,
-                           precision=c.actor_precision)
+                           precision=c.actor_precision, initializer=c.network_init)
     order, low, high = fit_state_space(c, env, demos.states, actor)
     order = tuple(int(i) for i in order)
     n = len(order)
     critic = TwinGoalCritic(tuple(c.critic_hidden), c.activation, v.critic_output_bias,
-                            v.critic_output_divisor, precision=c.critic_precision)
+                            v.critic_output_divisor, precision=c.critic_precision,
+                            initializer=c.network_init)
     fp = c.flow_precision
     actor_optimizer = optim.make_optimizer(c.optimizer, c.actor_lr)
     critic_optimizer = optim.make_optimizer(c.optimizer, c.critic_lr)
