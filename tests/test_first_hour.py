@@ -9,6 +9,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from conftest import REPO, cli_env, tiny_config
 
 
@@ -72,7 +74,8 @@ x = jnp.full((512, 512), 0.01)
 chunk = chunk.lower(x).compile()
 with interrupt.Guard(lambda phase: f"vdx.run: interrupted while {phase}") as guard:
     try:
-        with guard.deferred(lambda: "vdx.run: stopping when the chunk ends", "training to step 9"):
+        with guard.deferred(lambda again: f"vdx.run: stopping when the chunk ends; {again} again",
+                            "training to step 9"):
             print("chunk", flush=True)
             chunk(x).block_until_ready()
         print("chunk ended", flush=True)
@@ -90,14 +93,15 @@ def _chunk(iterations: int) -> subprocess.Popen:
     return proc
 
 
-def test_ctrl_c_during_a_train_chunk_says_at_once_that_it_stops_when_the_chunk_ends():
-    """The first SIGINT during a train chunk (a native call of minutes on a CPU) prints the notice
-    at once, while the chunk still runs, and is a KeyboardInterrupt (the loop's interrupted-at-step
-    line) when the chunk returns."""
+@pytest.mark.parametrize("signum, again", [(signal.SIGINT, "Ctrl-C"), (signal.SIGTERM, "SIGTERM")])
+def test_ctrl_c_during_a_train_chunk_says_at_once_that_it_stops_when_the_chunk_ends(signum, again):
+    """The first SIGINT (or SIGTERM) during a train chunk (a native call of minutes on a CPU)
+    prints the notice at once, naming the signal to send again, while the chunk still runs, and
+    is a KeyboardInterrupt (the loop's interrupted-at-step line) when the chunk returns."""
     proc = _chunk(1_000)  # seconds
     try:
-        proc.send_signal(signal.SIGINT)
-        assert proc.stderr.readline() == "vdx.run: stopping when the chunk ends\n"
+        proc.send_signal(signum)
+        assert proc.stderr.readline() == f"vdx.run: stopping when the chunk ends; {again} again\n"
         assert proc.poll() is None  # the notice came while the chunk ran
         out, err = proc.communicate(timeout=300)
     finally:
@@ -112,7 +116,7 @@ def test_a_second_ctrl_c_during_a_train_chunk_stops_at_once_with_status_130():
     proc = _chunk(1_000_000)  # many minutes
     try:
         proc.send_signal(signal.SIGINT)
-        assert proc.stderr.readline() == "vdx.run: stopping when the chunk ends\n"
+        assert proc.stderr.readline() == "vdx.run: stopping when the chunk ends; Ctrl-C again\n"
         t0 = time.time()
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)

@@ -72,10 +72,11 @@ class Guard:
 
     @contextlib.contextmanager
     def deferred(self, notice, phase: str):
-        """Inside: the first signal prints `notice()` on stderr at once (made then: a save that
-        ended meanwhile counts; "" prints nothing) and is a KeyboardInterrupt when the main thread next runs Python
-        (the block's native call returned); a second one ends the process at once with
-        `message(phase)` and status 130."""
+        """Inside: the first signal prints `notice(again)` on stderr at once (made then: a save
+        that ended meanwhile counts; "" prints nothing; `again` is how to send the second one:
+        "Ctrl-C" after a SIGINT, "SIGTERM" after a SIGTERM) and is a KeyboardInterrupt when the
+        main thread next runs Python (the block's native call returned); a second one ends the
+        process at once with `message(phase)` and status 130."""
         before = self._deferred
         self._deferred, self._deferred_signals = (notice, phase), 0
         try:
@@ -100,7 +101,9 @@ class Guard:
                     self._exit(phase)
                 elif signals and deferred is not None:
                     notice, deferred_phase = deferred
-                    line = notice() if self._deferred_signals == 0 else ""
+                    first = next(b for b in data if b in SIGNALS)
+                    again = "Ctrl-C" if first == getattr(signal, "SIGINT", None) else "SIGTERM"
+                    line = notice(again) if self._deferred_signals == 0 else ""
                     if line:
                         os.write(2, (line + "\n").encode())
                     self._deferred_signals += signals

@@ -458,13 +458,13 @@ def _train_chunk(s: _Session, n: int) -> tuple[dict, float]:
     t0 = time.time()
     end = s.step + n
 
-    def notice() -> str:  # made when the signal comes: a save may have ended since
+    def notice(again: str) -> str:  # made when the signal comes: a save may have ended since
         if not sharding.is_primary():
             return ""  # process 0's line; the others say nothing
         saved = s.latest_complete()
         kept = f"the latest checkpoint is step {saved}" if saved >= 0 else "no checkpoint yet"
         return (f"vdx.run: stopping when the train chunk in progress ends at step {end}; "
-                f"Ctrl-C again to stop now ({kept})")
+                f"{again} again to stop now ({kept})")
 
     with s.guard.deferred(notice, f"training to step {end}"):
         s.state, metrics = s.compiled[n](s.state)
