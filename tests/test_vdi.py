@@ -74,6 +74,14 @@ def test_state_normalisation_drops_constant_features_and_puts_evens_first():
     np.testing.assert_allclose(x, [[-1, -1, -1, -1], [1, 1, 1, 1], [0, 0, 0, 0]], atol=1e-6)
 
 
+def test_action_diagnostics_count_saturated_components_and_outward_gradients():
+    a = jnp.array([[0.999, -0.5, 0.0], [-0.9999, 0.2, 0.995]])
+    assert float(vdi.action_saturation(a)) == pytest.approx(2 / 6)  # tanh(3) = 0.99505
+    g = jnp.array([[1.0, 1.0, 1.0], [-2.0, -1.0, 0.0]])  # outward: (0, 0) and (1, 0)
+    assert float(vdi.outward_fraction(g, a)) == pytest.approx(2 / 6)
+    assert float(vdi.outward_fraction(-g, a)) == pytest.approx(2 / 6)  # (0, 1), (1, 1); 0s none
+
+
 def test_demo_distance_metric():
     visited = jnp.array([[[0.0, 0.0], [1.0, 0.0], [5.0, 5.0]]])  # (E=1, T=3, 2)
     mask = jnp.array([[1.0, 1.0, 0.0]])  # the last state does not count

@@ -42,6 +42,10 @@ observation units of the kept features; mean over episodes), its normalised-spac
 and where the env reports a fall penalty (`metrics(state)["reward_fall"]`, Humanoid-NonExploitable)
 `eval_fall_fraction`, the fraction of evaluation steps that ended fallen.
 
+Training metrics beside the losses: the critic's `q_mean`, `target_mean`, `density_value` and
+`bound_active_fraction` (f > td), and where the actor goes (`action_diagnostics`):
+`action_saturation`, `q_outward_fraction`, `density_outward_fraction`.
+
 Paper and code disagree in places (spec section 5); the code's choice is the default, the
 paper's a config value: optimizer adam, vdi.critic_loss squared, vdi.flow_lr 1e-4,
 vdi.exploration_decay_updates 25_000, vdi.offset_discount gamma (with sequence_length 0: the
@@ -50,6 +54,7 @@ untruncated Geom(1 - gamma) of Algorithm 2), vdi.state_density_on state (d train
 
 from __future__ import annotations
 
+import math
 from typing import Any, Sequence
 
 import flax.linen as nn
@@ -67,6 +72,11 @@ from vdx.agents.base import Learner, Sample
 from vdx.agents.imitation import fit_state_space, load_demonstrations, make_evaluate, normalize
 
 HYPERPARAMETERS = {"actor_lr": "actor_lr", "critic_lr": "critic_lr", "flow_lr": "vdi.flow_lr"}
+# The actor update's metrics (`action_diagnostics`: on the first DIAGNOSTIC_ROWS of its batch)
+ACTOR_METRICS = ("actor_loss", "action_saturation", "q_outward_fraction",
+                 "density_outward_fraction")
+DIAGNOSTIC_ROWS = 32
+SATURATED_ACTION = math.tanh(networks.SATURATION_PREACTIVATION)  # |a| beyond: slope < 0.01
 
 
 # ================================================================================ the math
@@ -107,6 +117,17 @@ def critic_loss_fn(kind: str):
     if kind == "squared":
         return lambda q, y: (q - y) ** 2
     raise ValueError(f"vdi.critic_loss={kind!r}; accepted: huber, squared")
+
+
+def action_saturation(action: jax.Array) -> jax.Array:
+    """The fraction of action components beyond tanh(3), where tanh's slope is below 0.01."""
+    return jnp.mean((jnp.abs(action) > SATURATED_ACTION).astype(jnp.float32))
+
+
+def outward_fraction(gradient: jax.Array, action: jax.Array) -> jax.Array:
+    """The fraction of action components whose gradient has their sign: ascending it pushes
+    |a| towards 1 (0.5 where the gradient has no preference)."""
+    return jnp.mean((gradient * jnp.sign(action) > 0).astype(jnp.float32))
 
 
 # ================================================================================ networks
@@ -304,12 +325,30 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         s = norm(state, batch.obs)
 
         def loss(p):
-            return -jnp.mean(critic.apply({"params": state.critic}, s, policy(p, s), goal)[0]), None
+            a = policy(p, s)
+            return -jnp.mean(critic.apply({"params": state.critic}, s, a, goal)[0]), a
 
-        params, opt, value, _ = optim.gradient_step(loss, state.actor, state.actor_opt,
+        params, opt, value, a = optim.gradient_step(loss, state.actor, state.actor_opt,
                                                     actor_optimizer)
+        metrics = {"actor_loss": value,
+                   **action_diagnostics(s[:DIAGNOSTIC_ROWS], a[:DIAGNOSTIC_ROWS],
+                                        goal[:DIAGNOSTIC_ROWS], state)}
         return state.replace(actor=params, actor_opt=opt,
-                             target_actor=optim_polyak(state.target_actor, params, c.tau)), value
+                             target_actor=optim_polyak(state.target_actor, params, c.tau)), metrics
+
+    def action_diagnostics(s, a, goal, state: State):
+        """Where the policy's actions go (before this update's step): `action_saturation`, the
+        fraction of pi(s)'s components beyond tanh(3) (slope of tanh below 0.01; at exactly
+        +-1 in float32 the actor's gradient is 0); `q_outward_fraction` and
+        `density_outward_fraction`, the fraction of components where the gradient of Q_1 (what
+        the actor follows) and of log F'(s_bar - s | s, a) (the bound it is regressed on) has
+        the sign of a, i.e. pushes |a| towards 1 (0.5: no preference)."""
+        dq = jax.grad(lambda x: jnp.sum(critic.apply({"params": state.critic}, s, x, goal)[0]))(a)
+        dlogf = jax.grad(lambda x: jnp.sum(log_density(
+            state.target_flows["F"], goal - s, jnp.concatenate([s, x], -1), fp)))(a)
+        return {"action_saturation": action_saturation(a),
+                "q_outward_fraction": outward_fraction(dq, a),
+                "density_outward_fraction": outward_fraction(dlogf, a)}
 
     def update(state: State, draw, keys, update_index):
         flow_key, critic_key, actor_key = keys
@@ -332,10 +371,15 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
             lambda s: critic_update(s, batch, uniform_goal, noise_key, update_index),
             skip_critic, state)
         do_actor = update_index >= c.actor_burnin
-        state, a_loss = jax.lax.cond(do_actor, lambda s: actor_update(s, batch, weighted_goal),
-                                     lambda s: (s, jnp.float32(0.0)), state)
+
+        def skip_actor(state):
+            return state, {name: jnp.float32(0.0) for name in ACTOR_METRICS}
+
+        state, actor_metrics = jax.lax.cond(do_actor,
+                                            lambda s: actor_update(s, batch, weighted_goal),
+                                            skip_actor, state)
         p = state.demo_weights / jnp.sum(state.demo_weights)
-        metrics = {**metrics, **critic_metrics, "actor_loss": a_loss,
+        metrics = {**metrics, **critic_metrics, **actor_metrics,
                    "actor_updated": do_actor.astype(jnp.float32),
                    "critic_updated": (update_index >= v.density_burnin).astype(jnp.float32),
                    "demo_weight_max": jnp.max(p) * num_demos,
@@ -346,7 +390,7 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         """Means over the updates of a train step; actor / critic metrics over the updates that
         stepped them."""
         mean = {k: jnp.mean(x) for k, x in metrics.items()}
-        for flag, names in (("actor_updated", ("actor_loss",)),
+        for flag, names in (("actor_updated", ACTOR_METRICS),
                             ("critic_updated", ("critic_loss", "q_mean", "target_mean",
                                                 "density_value", "bound_active_fraction"))):
             n_steps = jnp.maximum(jnp.sum(metrics[flag]), 1.0)
