@@ -63,8 +63,9 @@ def test_smoke_variant_trains(path, tmp_path):
     workdir = str(tmp_path / "run")
     # fast_compile: XLA:CPU optimisation off (compiles ~3x faster); this checks that the config
     # trains end to end, not how fast
-    # Humanoid's smoke runs take 5-9 minutes on a 2-core CPU (heavy, outside the CI command)
-    timeout = 900 if _env_name(path).startswith("Humanoid") else 300
+    # Humanoid's smoke runs take 5-9 minutes on a 2-core CPU (heavy, outside the CI command);
+    # halfcheetah_vdi's took 131 s alone and over 300 s beside the other xdist worker (2026-12-20)
+    timeout = 900 if _env_name(path).startswith("Humanoid") else 600
     proc = run_cli("vdx.run", "--config", f"{path}:smoke", "--workdir", workdir, timeout=timeout,
                    fast_compile=True)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
