@@ -22,6 +22,7 @@ from vdx import config as config_lib
 from vdx import demofile
 from vdx.agents import imitation, vdi
 from vdx.agents.base import Transition
+from vdx.presets import locomotion_vdi
 
 
 def _log_normal_mean(x):
@@ -147,7 +148,6 @@ def test_locomotion_presets_use_the_authors_optimizer_and_initial_weights():
     """vdi.py:173-182 steps every network with torch.optim.RMSprop (eps outside the square
     root) and vdi_cheetah.py's networks start from torch.nn.Linear's default init; the learner
     builds its critics' and actor's hidden layers with `config.network_init`."""
-    from vdx.presets import locomotion_vdi
     for task in ("halfcheetah", "humanoid"):
         c = locomotion_vdi(task)
         assert (c.optimizer, c.network_init) == ("rmsprop_torch", "torch"), task
