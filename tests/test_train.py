@@ -128,3 +128,24 @@ def test_compiled_chunk_never_copies_the_replay_buffer(learner):
                    if x.ndim >= 3]  # (seeds, envs, slots, ...) data fields
     assert copies and field_sizes and min(field_sizes) >= c.num_seeds * c.replay_size
     assert max(copies) < min(field_sizes), (max(copies), min(field_sizes))
+
+
+def test_unclipped_behaviour_action_is_stored_while_the_env_gets_it_clipped():
+    """store_unclipped_action (the authors' replay): the buffer keeps policy + noise as drawn,
+    beyond [-1, 1]; the env steps with the clipped action either way (same states, same seed)."""
+    def rollout(store_unclipped):
+        c = small_config("td3")
+        c.min_replay_size = 10_000  # acting only: no update changes the policy
+        c.exploration_noise = 2.0
+        c.store_unclipped_action = store_unclipped
+        trainer = train.make_train(c)
+        state = trainer.init(jax.random.key(3))
+        state, _ = trainer.train_chunk(state, 20)
+        rows = int(state.buffer.rows_filled)
+        return jax.tree.map(lambda x: np.asarray(x[:rows]), state.buffer.data)
+
+    clipped, unclipped = rollout(False), rollout(True)
+    assert np.abs(clipped.action).max() == 1.0
+    assert np.abs(unclipped.action).max() > 1.5  # sigma 2: most components are beyond the range
+    np.testing.assert_array_equal(np.clip(unclipped.action, -1.0, 1.0), clipped.action)
+    np.testing.assert_array_equal(unclipped.next_obs, clipped.next_obs)

@@ -75,6 +75,10 @@ def base_config() -> ml_collections.ConfigDict:
     c.exploration_noise = 0.1  # Gaussian sigma of the behaviour policy (exp(-2.3))
     c.explore_with_target_policy = True  # the authors' behaviour policy is mu' + noise
     c.random_action_steps = 0  # uniformly random actions for the first steps of each env
+    # The env is always given the behaviour action clipped to [-1, 1]; the replay stores it
+    # clipped (False) or as drawn, policy + noise (True: the authors' asynchronous_replay_agent.py,
+    # where MuJoCo clamps ctrl), so the critic also sees actions beyond the range, worth the same.
+    c.store_unclipped_action = False
 
     # TD3
     c.gamma = 0.98

@@ -202,12 +202,10 @@ class Trainer:
         return self.learner.act(state.learner, obs, goal, False)
 
     def _behaviour(self, state: TrainState, env_state: envs.State, key: jax.Array):
-        """(action, extras): the learner's own behaviour policy where it has one
-        (`Learner.behaviour`), else `_behaviour_action` (no extras)."""
+        """(action, extras), before clipping to [-1, 1]: the learner's own behaviour policy where
+        it has one (`Learner.behaviour`), else `_behaviour_action` (no extras)."""
         if self.learner.behaviour is not None:
-            action, extras = self.learner.behaviour(state.learner, env_state.obs,
-                                                    env_state.desired_goal, key)
-            return jnp.clip(action, -1.0, 1.0), extras
+            return self.learner.behaviour(state.learner, env_state.obs, env_state.desired_goal, key)
         return self._behaviour_action(state, env_state, key), {}
 
     def _behaviour_action(self, state: TrainState, env_state: envs.State, key: jax.Array):
@@ -217,8 +215,7 @@ class Trainer:
         sigma = state.hparams["exploration_noise"]
         if self.learner.exploration_noise is not None:  # the learner's schedule
             sigma = self.learner.exploration_noise(sigma, state.updates)
-        noise = sigma * jax.random.normal(noise_key, action.shape)
-        action = jnp.clip(action + noise, -1.0, 1.0)
+        action = action + sigma * jax.random.normal(noise_key, action.shape)  # clipped by _rollout
         if c.random_action_steps:
             random_action = jax.random.uniform(random_key, action.shape, minval=-1.0, maxval=1.0)
             early = state.iteration * c.env_steps_per_train_step < c.random_action_steps
@@ -235,11 +232,13 @@ class Trainer:
             env_state, buffer, key = carry
             key, action_key = jax.random.split(key)
             with jax.named_scope("act"):
-                action, extras = self._behaviour(state, env_state, action_key)
+                noisy_action, extras = self._behaviour(state, env_state, action_key)
+                action = jnp.clip(noisy_action, -1.0, 1.0)  # what the env is given
             with jax.named_scope("env_step"):
                 nxt = step(env_state, action)
+            stored_action = noisy_action if self.config.store_unclipped_action else action
             transition = Transition(obs=env_state.obs, desired_goal=env_state.desired_goal,
-                                    action=action, reward=nxt.reward, terminated=nxt.terminated,
+                                    action=stored_action, reward=nxt.reward, terminated=nxt.terminated,
                                     next_obs=nxt.next_obs,
                                     next_achieved_goal=nxt.next_achieved_goal)
             with jax.named_scope("buffer_add"):
