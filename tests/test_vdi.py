@@ -151,6 +151,7 @@ def test_locomotion_presets_use_the_authors_optimizer_and_initial_weights():
     for task in ("halfcheetah", "humanoid"):
         c = locomotion_vdi(task)
         assert (c.optimizer, c.network_init) == ("rmsprop_torch", "torch"), task
+        assert c.actor_output_init == "network_init", task
     for init in ("flax", "torch"):
         c = _pointmass_vdi(network_init=init)
         state = train.make_train(c).learner.init(tuple(jax.random.split(jax.random.key(0), 2)),
@@ -167,6 +168,26 @@ def test_locomotion_presets_use_the_authors_optimizer_and_initial_weights():
             else:  # lecun normal (beyond the bound somewhere), zero biases
                 assert float(jnp.max(jnp.abs(kernel))) > bound, name
                 assert float(jnp.max(jnp.abs(bias))) == 0.0, name
+
+
+@pytest.mark.parametrize("output_init", ["small", "network_init"])
+def test_actor_last_layer_is_small_or_like_the_others(output_init):
+    """actor_output_init: "small" = N(0, 0.01^2) kernel and zero bias (the Fetch actors);
+    "network_init" = torch.nn.Linear's uniform +-1/sqrt(fan_in), bias too (the authors' VDI
+    PolicyNetwork)."""
+    c = _pointmass_vdi(network_init="torch", actor_output_init=output_init)
+    state = train.make_train(c).learner.init(tuple(jax.random.split(jax.random.key(0), 2)),
+                                             train.default_hparams(c))
+    last = state.actor["MLP_0"][f"Dense_{len(c.actor_hidden)}"]
+    fan_in = last["kernel"].shape[0]
+    if output_init == "small":
+        assert float(jnp.std(last["kernel"])) == pytest.approx(0.01, rel=0.2)
+        assert float(jnp.max(jnp.abs(last["bias"]))) == 0.0
+    else:  # uniform in +-b has std b / sqrt(3)
+        bound = 1.0 / math.sqrt(fan_in)
+        assert float(jnp.max(jnp.abs(last["kernel"]))) <= bound
+        assert float(jnp.std(last["kernel"])) == pytest.approx(bound / math.sqrt(3), rel=0.2)
+        assert float(jnp.max(jnp.abs(last["bias"]))) > 0.0
 
 
 @pytest.mark.parametrize("smoothing", [0.0, 0.5])

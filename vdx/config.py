@@ -16,7 +16,7 @@ import math
 
 import ml_collections
 
-from vdx.networks import ACTIVATIONS
+from vdx.networks import ACTIVATIONS, ACTOR_OUTPUT_STD
 from vdx.precision import PRECISIONS
 
 # Every field with a fixed set of accepted values, and those values: the one list of each
@@ -32,6 +32,7 @@ CHOICES = {
     "her.reward": ("recomputed", "future_achieved"),  # standard HER / the authors' (agents/her.py)
     "critic_output": ("", "linear", "tanh"),  # "" = the learner's default
     "network_init": ("flax", "torch"),  # dense layers' initial weights (vdx/networks.py)
+    "actor_output_init": tuple(ACTOR_OUTPUT_STD),  # the actor's last layer (vdx/networks.py)
     "her.strategy": ("future", "final"),
     "uvd.offset_distribution": ("uniform", "geometric"),
     "demos.variant": ("states", "states+previous_action"),  # vdx.demofile.VARIANTS
@@ -101,8 +102,12 @@ def base_config() -> ml_collections.ConfigDict:
     c.critic_target_clip = ()
     # Initial weights of every dense layer: "flax" (lecun normal kernels, zero biases) or "torch"
     # (torch.nn.Linear's: kernel and bias uniform in +-1/sqrt(fan_in), the authors' networks);
-    # the actor's last layer is N(0, 0.01^2) with zero bias either way (reference protocol)
+    # the actor's last layer: see actor_output_init
     c.network_init = "flax"
+    # The actor's last layer: "small" = N(0, 0.01^2) kernel, zero bias (the reference protocol;
+    # the authors' Fetch actors, fetch.py:24) or "network_init" = like every other layer (the
+    # authors' VDI PolicyNetwork: vdi_cheetah.py:57-66; vdi_humanoid.py:24-26 comments it out)
+    c.actor_output_init = "small"
     # Matmul precision per network (vdx/precision.py): global | float32 | tf32 | bf16
     c.actor_precision = "global"
     c.critic_precision = "global"

@@ -34,6 +34,8 @@ ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
 
 CRITIC_OUTPUTS = ("linear", "tanh")
 INITS = ("flax", "torch")
+# config.actor_output_init -> Actor.last_layer_std (None: the last layer initialised as the others)
+ACTOR_OUTPUT_STD = {"small": 0.01, "network_init": None}
 SATURATION_PREACTIVATION = 3.0  # |x| beyond which tanh(x) counts as saturated (slope < 0.01)
 
 
@@ -90,7 +92,7 @@ class Actor(nn.Module):
     action_size: int
     hidden_sizes: Sequence[int] = (400, 400)
     activation: str = "leaky_relu"
-    last_layer_std: float = 0.01
+    last_layer_std: float | None = 0.01  # ACTOR_OUTPUT_STD
     precision: str = "global"
     initializer: str = "flax"
 

@@ -121,7 +121,7 @@ def locomotion_vdi(task: str) -> ml_collections.ConfigDict:
     through the env's previous-action observation), gamma 0.995, batch 256, replay 1.5M, flow
     window 500k, 4-step offsets with ratio gamma^N, torch's RMSprop (eps outside the square
     root), policy lr 3e-4, Polyak 0.005, no target noise, 400-300 policy and 400-400 critics
-    (leaky ReLU, torch.nn.Linear's initial weights, output / 10), 5 coupling layers
+    (leaky ReLU, torch.nn.Linear's initial weights in every layer but the critics' last, output / 10), 5 coupling layers
     of 400-400, spatial smoothing 0.1, density factor 4, 10 env steps per update (100 envs step
     once per train step of 10 updates), evaluation every 20k updates; HalfCheetah: critic lr
     3e-4, flow lr 1e-5 (L2 1e-5), exploration 0.3 then 0.1 from update 250k, burn-in 9000 / 8000,
@@ -147,6 +147,7 @@ def locomotion_vdi(task: str) -> ml_collections.ConfigDict:
     c.num_train_steps = t["updates"] // c.updates_per_train_step
     c.optimizer = "rmsprop_torch"  # torch.optim.RMSprop (vdi.py:173-182)
     c.network_init = "torch"  # torch.nn.Linear's default (vdi_cheetah.py:57-86)
+    c.actor_output_init = "network_init"  # no small last layer (vdi_humanoid.py:24-26)
     c.actor_lr = 3e-4
     c.critic_lr = t["critic_lr"]
     c.tau = 0.005

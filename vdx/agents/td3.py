@@ -105,7 +105,8 @@ def make_actor_critic(config: ml_collections.ConfigDict, env: envs.Env,
         normalize = slide_normalize
     return ActorCritic(
         actor=networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation,
-                             precision=c.actor_precision, initializer=c.network_init),
+                             precision=c.actor_precision, initializer=c.network_init,
+                             last_layer_std=networks.ACTOR_OUTPUT_STD[c.actor_output_init]),
         critic=networks.TwinCritic(tuple(c.critic_hidden), c.activation,
                                    c.critic_output or default_critic_output, c.critic_output_scale,
                                    precision=c.critic_precision, initializer=c.network_init),

@@ -210,7 +210,8 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     c, v = config, config.vdi
     demos = load_demonstrations(c, env)
     actor = networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation,
-                           precision=c.actor_precision, initializer=c.network_init)
+                           precision=c.actor_precision, initializer=c.network_init,
+                           last_layer_std=networks.ACTOR_OUTPUT_STD[c.actor_output_init])
     order, low, high = fit_state_space(c, env, demos.states, actor)
     order = tuple(int(i) for i in order)
     n = len(order)
