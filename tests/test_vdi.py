@@ -247,6 +247,40 @@ def test_update_regresses_the_critic_to_the_bound_at_s_a(smoothing):
     assert float(metrics["demo_weight_max"]) == pytest.approx(p.max() * 4, rel=1e-5)
 
 
+@pytest.mark.parametrize("l2", [0.0, 1e-2])
+def test_a_saturated_actor_comes_back_only_with_the_preactivation_penalty(l2):
+    """An actor whose tanh is flat (every action exactly +-1 in float32, the state HalfCheetah's
+    VDI policy ends in: RESULTS "Why the HalfCheetah policy saturates") gets no gradient from Q;
+    vdi.actor_preactivation_l2 pulls its pre-tanh outputs back, whatever Q says."""
+    c = _pointmass_vdi(**{"vdi.density_burnin": 0, "actor_burnin": 0, "batch_size": 8,
+                          "vdi.actor_preactivation_l2": l2, "actor_lr": 1e-3})
+    learner = train.make_train(c).learner
+    state = learner.init(tuple(jax.random.split(jax.random.key(1), 2)), train.default_hparams(c))
+    last = f"Dense_{len(c.actor_hidden)}"
+    actor = jax.tree.map(jnp.copy, state.actor)
+    actor["MLP_0"][last]["bias"] = jnp.array([10.0, -10.0])  # tanh(+-10) == +-1 in float32
+    state = state.replace(actor=actor)
+    obs = jax.random.uniform(jax.random.key(4), (8, 2), minval=-1.0, maxval=1.0)
+    batch = Transition(obs=obs, desired_goal=jnp.zeros((8, 0)), action=jnp.zeros((8, 2)),
+                       reward=jnp.zeros(8), terminated=jnp.zeros(8), next_obs=obs,
+                       next_achieved_goal=jnp.zeros((8, 0)))
+    future = buffers.FutureSample(now=batch, future=batch, offset=jnp.zeros(8, jnp.int32),
+                                  weight=jnp.ones(8), horizon=jnp.ones(8, jnp.int32))
+    draw = lambda name, key: future if name == "density" else batch
+    update = jax.jit(lambda state, keys, i: learner.update(state, draw, keys, i))
+    metrics = []
+    for i in range(100):
+        state, m = update(state, tuple(jax.random.split(jax.random.key(i), 3)), jnp.int32(i))
+        metrics.append(float(m["action_saturation"]))
+    assert metrics[0] == 1.0
+    bias = state.actor["MLP_0"][last]["bias"]
+    if l2 == 0.0:  # tanh' == 0: no step at all
+        np.testing.assert_array_equal(bias, [10.0, -10.0])
+        assert metrics[-1] == 1.0
+    else:  # inwards at about lr per step (RMSprop), both components
+        assert float(jnp.max(jnp.abs(bias))) < 10.0 - 0.03
+
+
 def test_missing_demonstration_file_is_one_line_before_compiling(tmp_path):
     c = _pointmass_vdi(**{"demos.path": str(tmp_path / "nothing.npz")})
     with pytest.raises(imitation.DemonstrationError) as e:

@@ -174,6 +174,10 @@ def base_config() -> ml_collections.ConfigDict:
     c.vdi.exploration_decay_updates = 0  # after this many updates the behaviour sigma becomes
     c.vdi.exploration_decay_noise = 0.1  # ... this (0 = never; code 250_000, paper 25_000)
     c.vdi.normalization_rollouts = 10  # episodes of fresh noisy policies for the state range
+    # Weight of mean(x^2) of the actor's pre-tanh outputs x in its loss (not the authors': 0).
+    # Its gradient does not vanish where tanh is flat, so it keeps (and brings back) the policy
+    # off +-1 (benchmarks/RESULTS.md, "Why the HalfCheetah policy saturates"); sweepable
+    c.vdi.actor_preactivation_l2 = 0.0
 
     # GAIL (vdx/agents/gail.py): PPO + GAE on the current train step's rollout (batch_size is the
     # PPO minibatch, actor_lr the Adam lr of policy and value, critic_hidden the value net), the
@@ -376,7 +380,8 @@ def _validate_imitation(c: ml_collections.ConfigDict) -> None:
     for field in ("flow_lr", "critic_output_divisor", "density_factor"):
         if not v[field] > 0:
             fail(f"vdi.{field}", v[field], "accepted: a positive number")
-    for field in ("flow_weight_decay", "spatial_smoothing", "exploration_decay_noise"):
+    for field in ("flow_weight_decay", "spatial_smoothing", "exploration_decay_noise",
+                  "actor_preactivation_l2"):
         if not v[field] >= 0:
             fail(f"vdi.{field}", v[field], "accepted: a number >= 0")
     if not 0.0 <= v.temporal_smoothing < 1.0:

@@ -71,7 +71,8 @@ from vdx import precision as precision_lib
 from vdx.agents.base import Learner, Sample
 from vdx.agents.imitation import fit_state_space, load_demonstrations, make_evaluate, normalize
 
-HYPERPARAMETERS = {"actor_lr": "actor_lr", "critic_lr": "critic_lr", "flow_lr": "vdi.flow_lr"}
+HYPERPARAMETERS = {"actor_lr": "actor_lr", "critic_lr": "critic_lr", "flow_lr": "vdi.flow_lr",
+                   "actor_preactivation_l2": "vdi.actor_preactivation_l2"}
 # The actor update's metrics (`action_diagnostics`: on the first DIAGNOSTIC_ROWS of its batch)
 ACTOR_METRICS = ("actor_loss", "action_saturation", "q_outward_fraction",
                  "density_outward_fraction")
@@ -187,6 +188,7 @@ class State:
     demo_weights: jax.Array  # (M,) unnormalised sampling weights of the demonstrated states
     norm_low: jax.Array  # (N,) the state range of the normalisation, kept features
     norm_high: jax.Array  # (N,)
+    actor_preactivation_l2: jax.Array  # () the weight of mean(x^2), x = pi's pre-tanh outputs
 
 
 def refresh_period(update_index: jax.Array, v: ml_collections.ConfigDict) -> jax.Array:
@@ -212,6 +214,8 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     actor = networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation,
                            precision=c.actor_precision, initializer=c.network_init,
                            last_layer_std=networks.ACTOR_OUTPUT_STD[c.actor_output_init])
+    actor_mlp = networks.MLP(actor.hidden_sizes, actor.action_size, actor.activation,
+                             actor.last_layer_std, actor.precision, actor.initializer)
     order, low, high = fit_state_space(c, env, demos.states, actor)
     order = tuple(int(i) for i in order)
     n = len(order)
@@ -237,6 +241,10 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
 
     def policy(params, s):
         return actor.apply({"params": params}, s)
+
+    def preactivation(params, s):
+        """x with pi(s) = tanh(x): the actor's MLP alone, on the same parameters."""
+        return actor_mlp.apply({"params": params["MLP_0"]}, s)
 
     def init(keys, hparams):
         ac_key, flow_key = keys
@@ -264,7 +272,8 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
             flow_opt=optim.set_learning_rate(flow_optimizer.init(flow_params),
                                              hparams["flow_lr"]),
             demo_weights=jnp.ones((num_demos,), jnp.float32),
-            norm_low=jnp.asarray(low), norm_high=jnp.asarray(high))
+            norm_low=jnp.asarray(low), norm_high=jnp.asarray(high),
+            actor_preactivation_l2=hparams["actor_preactivation_l2"])
 
     def refresh(state: State, update_index):
         """F', d' <- F, d and the demo weights from d', every refresh_period updates."""
@@ -326,8 +335,11 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         s = norm(state, batch.obs)
 
         def loss(p):
-            a = policy(p, s)
-            return -jnp.mean(critic.apply({"params": state.critic}, s, a, goal)[0]), a
+            """-mean Q_1(s, pi(s); s_bar) (Alg. 2), + l2 mean(x^2) of pi's pre-tanh x."""
+            x = preactivation(p, s)
+            a = jnp.tanh(x)
+            q = critic.apply({"params": state.critic}, s, a, goal)[0]
+            return -jnp.mean(q) + state.actor_preactivation_l2 * jnp.mean(x ** 2), a
 
         params, opt, value, a = optim.gradient_step(loss, state.actor, state.actor_opt,
                                                     actor_optimizer)
