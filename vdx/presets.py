@@ -121,9 +121,10 @@ def locomotion_vdi(task: str) -> ml_collections.ConfigDict:
     through the env's previous-action observation), gamma 0.995, batch 256, replay 1.5M, flow
     window 500k, 4-step offsets with ratio gamma^N, torch's RMSprop (eps outside the square
     root), policy lr 3e-4, Polyak 0.005, no target noise, 400-300 policy and 400-400 critics
-    (leaky ReLU, torch.nn.Linear's initial weights in every layer but the critics' last, output / 10), 5 coupling layers
-    of 400-400, spatial smoothing 0.1, density factor 4, 10 env steps per update (100 envs step
-    once per train step of 10 updates), evaluation every 20k updates; HalfCheetah: critic lr
+    (leaky ReLU, torch.nn.Linear's initial weights in every layer but the critics' last,
+    output / 10), 5 coupling layers of 400-400, spatial smoothing 0.1, density factor 4, 10 env
+    steps per update (100 envs step once per train step of 10 updates), evaluation every 20k
+    updates; HalfCheetah: critic lr
     3e-4, flow lr 1e-5 (L2 1e-5), exploration 0.3 then 0.1 from update 250k, burn-in 9000 / 8000,
     refresh every 8000, 1M updates; Humanoid: critic lr 1e-4, flow lr 2e-5 (L2 1e-6), temporal
     smoothing 0.98, exploration 0.1, burn-in 8000 / 5000, refresh every 5000 until 50k then

@@ -238,8 +238,8 @@ class Trainer:
                 nxt = step(env_state, action)
             stored_action = noisy_action if self.config.store_unclipped_action else action
             transition = Transition(obs=env_state.obs, desired_goal=env_state.desired_goal,
-                                    action=stored_action, reward=nxt.reward, terminated=nxt.terminated,
-                                    next_obs=nxt.next_obs,
+                                    action=stored_action, reward=nxt.reward,
+                                    terminated=nxt.terminated, next_obs=nxt.next_obs,
                                     next_achieved_goal=nxt.next_achieved_goal)
             with jax.named_scope("buffer_add"):
                 buffer = buffers.add(buffer, transition, nxt.done)
