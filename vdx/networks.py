@@ -96,10 +96,14 @@ class Actor(nn.Module):
     precision: str = "global"
     initializer: str = "flax"
 
-    @nn.compact
     def __call__(self, state: jax.Array) -> jax.Array:
-        return jnp.tanh(MLP(self.hidden_sizes, self.action_size, self.activation,
-                            self.last_layer_std, self.precision, self.initializer)(state))
+        return jnp.tanh(self.preactivation(state))
+
+    @nn.compact
+    def preactivation(self, state: jax.Array) -> jax.Array:
+        """x with mu(s) = tanh(x) (`apply(..., method=Actor.preactivation)`)."""
+        return MLP(self.hidden_sizes, self.action_size, self.activation,
+                   self.last_layer_std, self.precision, self.initializer)(state)
 
 
 class Critic(nn.Module):

@@ -214,8 +214,6 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     actor = networks.Actor(env.action_size, tuple(c.actor_hidden), c.activation,
                            precision=c.actor_precision, initializer=c.network_init,
                            last_layer_std=networks.ACTOR_OUTPUT_STD[c.actor_output_init])
-    actor_mlp = networks.MLP(actor.hidden_sizes, actor.action_size, actor.activation,
-                             actor.last_layer_std, actor.precision, actor.initializer)
     order, low, high = fit_state_space(c, env, demos.states, actor)
     order = tuple(int(i) for i in order)
     n = len(order)
@@ -243,8 +241,8 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         return actor.apply({"params": params}, s)
 
     def preactivation(params, s):
-        """x with pi(s) = tanh(x): the actor's MLP alone, on the same parameters."""
-        return actor_mlp.apply({"params": params["MLP_0"]}, s)
+        """x with pi(s) = tanh(x)."""
+        return actor.apply({"params": params}, s, method=networks.Actor.preactivation)
 
     def init(keys, hparams):
         ac_key, flow_key = keys
