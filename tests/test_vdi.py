@@ -43,6 +43,27 @@ def test_critic_target_is_max_of_td_and_smoothed_density():
                                0.98 * td + 0.02 * jnp.maximum(td, f), rtol=1e-6)
 
 
+def test_fixed_point_values_are_the_discounted_best_density_ahead():
+    """lambda 0: Q*_t = max_k gamma^k f_{t+k}, the bootstrap counted as f_T; lambda > 0: the
+    recursion of critic_target, by hand."""
+    f = np.array([0.1, 0.5, 0.2, 0.05], np.float32)
+    gamma, boot = 0.9, 0.3
+    ahead = np.append(f, boot)
+    expected = [max(gamma ** (k - t) * ahead[k] for k in range(t, 5)) for t in range(4)]
+    np.testing.assert_allclose(vdi.fixed_point_values(jnp.asarray(f), jnp.float32(boot), gamma,
+                                                      0.0), expected, rtol=1e-6)
+    value, values = boot, []
+    for density in f[::-1]:
+        value = max(gamma * value, 0.5 * gamma * value + 0.5 * density)
+        values.append(value)
+    np.testing.assert_allclose(vdi.fixed_point_values(jnp.asarray(f), jnp.float32(boot), gamma,
+                                                      0.5), values[::-1], rtol=1e-6)
+    # batched: (T, E) densities, (E,) bootstraps
+    both = vdi.fixed_point_values(jnp.stack([jnp.asarray(f)] * 2, -1), jnp.full((2,), boot),
+                                  gamma, 0.0)
+    np.testing.assert_allclose(both, np.stack([expected] * 2, -1), rtol=1e-6)
+
+
 def test_future_density_is_the_mean_logit_density_of_the_displacement_at_s_a():
     key = jax.random.key(0)
     flow = flows.init(key, 3, 3 + 2, num_layers=2, hidden_sizes=(8,))  # identity at init
@@ -356,6 +377,9 @@ def test_vdi_reaches_the_demonstrated_states_without_reward():
     assert np.all(before["eval_demo_distance"] > 0.6), before  # untrained: stays near the start
     assert np.sum(after["eval_demo_distance"] < VDI_DISTANCE) >= 2, after  # 2 of 3 seeds
     assert np.all(after["eval_return"] == 0)  # the env pays no reward
+    # the value check: Q and its fixed point along the episodes, both finite and positive
+    for name in ("eval_q_value", "eval_q_fixed_point"):
+        assert np.all(np.isfinite(after[name])) and np.all(after[name] > 0), (name, after)
 
 
 def test_bc_with_actions_reaches_the_demonstrated_states():

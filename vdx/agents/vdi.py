@@ -73,6 +73,11 @@ from vdx.agents.imitation import fit_state_space, load_demonstrations, make_eval
 
 HYPERPARAMETERS = {"actor_lr": "actor_lr", "critic_lr": "critic_lr", "flow_lr": "vdi.flow_lr",
                    "actor_preactivation_l2": "vdi.actor_preactivation_l2"}
+# The value check of the evaluation episodes (`value_check`): every VALUE_CHECK_GOAL_STRIDE-th
+# demonstrated state as s_bar, Q compared at every VALUE_CHECK_TIME_STRIDE-th step of the
+# episode's first half (the fixed point's truncation at T weighs gamma^(T/2) there)
+VALUE_CHECK_GOAL_STRIDE = 5
+VALUE_CHECK_TIME_STRIDE = 10
 # The actor update's metrics (`action_diagnostics`: on the first DIAGNOSTIC_ROWS of its batch)
 ACTOR_METRICS = ("actor_loss", "action_saturation", "q_outward_fraction",
                  "density_outward_fraction")
@@ -103,6 +108,20 @@ def future_density(flow: flows.FlowParams, goal: jax.Array, state: jax.Array,
 def critic_target(td: jax.Array, density: jax.Array, temporal_smoothing: float) -> jax.Array:
     """y = max(td, lambda * td + (1 - lambda) * f)  (eqs. 3-4 with temporal smoothing, B.2)."""
     return jnp.maximum(td, temporal_smoothing * td + (1.0 - temporal_smoothing) * density)
+
+
+def fixed_point_values(density: jax.Array, bootstrap: jax.Array, gamma: float,
+                       temporal_smoothing: float) -> jax.Array:
+    """The critic's fixed point along one deterministic episode: Q*_t = max(gamma Q*_{t+1},
+    lambda gamma Q*_{t+1} + (1 - lambda) f_t) (the target of eqs. 3-4, `critic_target`),
+    backwards from Q*_T = `bootstrap`. density: (T, ...) f_t of the transitions; returns
+    (T, ...) Q*_0 .. Q*_{T-1}. With lambda = 0 this is max_k gamma^k f_{t+k} (up to T)."""
+    def back(next_value, f):
+        value = critic_target(gamma * next_value, f, temporal_smoothing)
+        return value, value
+
+    _, values = jax.lax.scan(back, bootstrap, density, reverse=True)
+    return values
 
 
 def demo_weights(state_density: jax.Array, density_factor: float) -> jax.Array:
@@ -420,12 +439,48 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
             return jnp.where(updates >= v.exploration_decay_updates,
                              jnp.float32(v.exploration_decay_noise), sigma)
 
+    def value_check(state: State, episodes):
+        """Is Q what its own target makes it, along the evaluated episodes? For s_bar in a
+        subset of the demonstrated states (VALUE_CHECK_GOAL_STRIDE), the deterministic
+        episode's actions a_t = pi'(s_t) and f_t = f(s_bar; s_t, a_t) under F', the fixed point
+        Q*_t (`fixed_point_values`, bootstrapped at the last state by min_i Q'_i) beside
+        min_i Q_i(s_t, a_t; s_bar), both averaged over the first half's steps (every
+        VALUE_CHECK_TIME_STRIDE-th) and the goals: `eval_q_value`, `eval_q_fixed_point`.
+        Q well above Q* is over-estimation the bootstrapping made; the episodes visit only
+        states pi' reaches, where Q is trained on the replay's. Termination is ignored (the VDI
+        envs never terminate); the episode's `mask` weighs the steps compared."""
+        s = norm(state, episodes["obs"])  # (E, T + 1, n)
+        a = policy(state.target_actor, s)
+        goals = norm(state, raw_demos[::VALUE_CHECK_GOAL_STRIDE])  # (G, n)
+        compared = slice(0, (s.shape[1] - 1) // 2, VALUE_CHECK_TIME_STRIDE)
+
+        def per_goal(goal):
+            g = jnp.broadcast_to(goal, s.shape)
+            f = future_density(state.target_flows["F"], g[:, :-1], s[:, :-1], a[:, :-1], fp)
+            last = jnp.min(critic.apply({"params": state.target_critic}, s[:, -1], a[:, -1],
+                                        g[:, -1]), axis=0)
+            q_star = fixed_point_values(f.T, last, c.gamma, v.temporal_smoothing).T  # (E, T)
+            q = jnp.min(critic.apply({"params": state.critic}, s[:, compared], a[:, compared],
+                                     g[:, compared]), axis=0)
+            return q, q_star[:, compared]
+
+        q, q_star = jax.lax.map(per_goal, goals)  # (G, E, steps)
+        weight = jnp.broadcast_to(episodes["mask"][:, 1:][:, compared], q.shape)  # step taken
+        total = jnp.maximum(jnp.sum(weight), 1.0)
+        return {"eval_q_value": jnp.sum(q * weight) / total,
+                "eval_q_fixed_point": jnp.sum(q_star * weight) / total}
+
+    closeness = make_evaluate(order, raw_demos, demos.mean_return)
+
+    def evaluate(state: State, episodes):
+        return {**closeness(state, episodes), **value_check(state, episodes)}
+
     return Learner(
         name="vdi", samples=samples,
         losses=("flow_loss", "critic_loss", "actor_loss"),
         init=init, update=update, act=act, summarize=summarize,
         exploration_noise=exploration,
-        evaluate=make_evaluate(order, raw_demos, demos.mean_return))
+        evaluate=evaluate)
 
 
 def optim_polyak(target, online, tau: float):
