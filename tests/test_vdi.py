@@ -211,6 +211,18 @@ def test_actor_last_layer_is_small_or_like_the_others(output_init):
         assert float(jnp.max(jnp.abs(last["bias"]))) > 0.0
 
 
+def _one_batch(obs, action, next_obs):
+    """(batch, draw): one goal-less, reward-less transition batch, and a `draw` that returns it
+    for every sample (the density sample: the batch as its own future, offset 0)."""
+    b = obs.shape[0]
+    batch = Transition(obs=obs, desired_goal=jnp.zeros((b, 0)), action=action,
+                       reward=jnp.zeros(b), terminated=jnp.zeros(b), next_obs=next_obs,
+                       next_achieved_goal=jnp.zeros((b, 0)))
+    future = buffers.FutureSample(now=batch, future=batch, offset=jnp.zeros(b, jnp.int32),
+                                  weight=jnp.ones(b), horizon=jnp.ones(b, jnp.int32))
+    return batch, lambda name, key: future if name == "density" else batch
+
+
 @pytest.mark.parametrize("smoothing", [0.0, 0.5])
 def test_update_regresses_the_critic_to_the_bound_at_s_a(smoothing):
     """One update at update 0 (F', d' refreshed to the fresh flows, which are standard normals):
@@ -225,16 +237,10 @@ def test_update_regresses_the_critic_to_the_bound_at_s_a(smoothing):
                          train.default_hparams(c))
     order = (0, 1)
     norm = lambda x: imitation.normalize(x, order, state.norm_low, state.norm_high)
-    batch = Transition(obs=jnp.array([[-0.8, -0.5], [-0.5, -0.5], [0.0, 0.0], [0.0, 0.4]]),
-                       desired_goal=jnp.zeros((4, 0)),
-                       action=jnp.array([[1.0, 0.0], [0.5, 0.5], [0.0, 1.0], [-1.0, 0.0]]),
-                       reward=jnp.zeros(4), terminated=jnp.zeros(4),
-                       next_obs=jnp.array([[-0.7, -0.5], [-0.45, -0.45], [0.0, 0.1],
-                                           [-0.1, 0.4]]),
-                       next_achieved_goal=jnp.zeros((4, 0)))
-    future = buffers.FutureSample(now=batch, future=batch, offset=jnp.zeros(4, jnp.int32),
-                                  weight=jnp.ones(4), horizon=jnp.ones(4, jnp.int32))
-    draw = lambda name, key: future if name == "density" else batch
+    batch, draw = _one_batch(
+        obs=jnp.array([[-0.8, -0.5], [-0.5, -0.5], [0.0, 0.0], [0.0, 0.4]]),
+        action=jnp.array([[1.0, 0.0], [0.5, 0.5], [0.0, 1.0], [-1.0, 0.0]]),
+        next_obs=jnp.array([[-0.7, -0.5], [-0.45, -0.45], [0.0, 0.1], [-0.1, 0.4]]))
     _, metrics = learner.update(state, draw, tuple(jax.random.split(jax.random.key(2), 3)),
                                 jnp.int32(0))
     raw_demos = demofile.load_states(os.path.join(REPO, c.demos.path), trainer.env, (0,),
@@ -282,12 +288,7 @@ def test_a_saturated_actor_comes_back_only_with_the_preactivation_penalty(l2):
     actor["MLP_0"][last]["bias"] = jnp.array([10.0, -10.0])  # tanh(+-10) == +-1 in float32
     state = state.replace(actor=actor)
     obs = jax.random.uniform(jax.random.key(4), (8, 2), minval=-1.0, maxval=1.0)
-    batch = Transition(obs=obs, desired_goal=jnp.zeros((8, 0)), action=jnp.zeros((8, 2)),
-                       reward=jnp.zeros(8), terminated=jnp.zeros(8), next_obs=obs,
-                       next_achieved_goal=jnp.zeros((8, 0)))
-    future = buffers.FutureSample(now=batch, future=batch, offset=jnp.zeros(8, jnp.int32),
-                                  weight=jnp.ones(8), horizon=jnp.ones(8, jnp.int32))
-    draw = lambda name, key: future if name == "density" else batch
+    _, draw = _one_batch(obs=obs, action=jnp.zeros((8, 2)), next_obs=obs)
     update = jax.jit(lambda state, keys, i: learner.update(state, draw, keys, i))
     metrics = []
     for i in range(100):
