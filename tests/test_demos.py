@@ -10,12 +10,15 @@ HalfCheetah.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
+import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import REPO
 
 import envs
 from envs.core import Env, State, make_state
@@ -621,6 +624,33 @@ def test_load_policy_and_record_cli(pointmass_run, tmp_path, capsys):
     with pytest.raises(F.DemoError) as excinfo:
         D.load_policy(run_dir, seed_index=1)
     assert "--seed-index=1" in one_line_error(excinfo)
+
+
+def test_evaluate_checkpoint_repeats_the_evaluation_of_the_saved_state(pointmass_run, tmp_path,
+                                                                      capsys):
+    """benchmarks/evaluate_checkpoint.py (on `vdx.loop.restore_run`, shared with load_policy and
+    vdx.render): every seed's evaluation of the checkpoint's state with the run's own keys of
+    its step; one-line exit 2 for a folder that is not a run."""
+    sys.path.insert(0, os.path.join(REPO, "benchmarks"))
+    import evaluate_checkpoint
+    from vdx import loop, train
+    run_dir, trainer, saved_state = pointmass_run
+    out = tmp_path / "evals.jsonl"
+    assert evaluate_checkpoint.main([run_dir, "--episodes", "3", "--out", str(out)]) == 0
+    record = json.loads(out.read_text())
+    assert json.loads(capsys.readouterr().out) == record
+    assert record["step"] == 7
+    config = trainer.config.copy_and_resolve_references()
+    config.eval_episodes = 3
+    keys = loop.eval_keys(config, 7, config.num_seeds)
+    reference = jax.vmap(train.make_train(config, trainer.env).evaluate)(saved_state, keys)
+    assert len(record["eval_return"]) == config.num_seeds
+    np.testing.assert_allclose(record["eval_return"], reference["eval_return"], rtol=1e-5,
+                               atol=1e-6)
+    assert evaluate_checkpoint.main([str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and err.startswith("evaluate_checkpoint: error: ")
+    assert "not a run directory" in err
 
 
 def test_record_on_locomotion_env(tmp_path):

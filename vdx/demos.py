@@ -22,7 +22,6 @@ import argparse
 import dataclasses
 import datetime
 import json
-import logging
 import os
 import sys
 import time
@@ -32,8 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vdx import brax_ppo, checks, train
-from vdx import checkpoint as ckpt_lib
+from vdx import brax_ppo, checks, loop, train
 from vdx import logging as log_lib
 from vdx.demofile import (DemoError, Demonstrations, check_arrays, check_derivable,
                           derive_observations, env_nq_nv, fields, filter_returns, first_line,
@@ -189,9 +187,8 @@ def load_policy(run_dir: str, seed_index: int = 0):
     `policy_fn.description` names the run, learner, step and seed. DemoError when RUN_DIR is not
     a run, has no checkpoint, or the seed index is out of range.
 
-    This is the one place that knows how a run stores its policy (the learner interface:
-    `train.make_train`, `train.init_seeds` for the state's shapes, `train.seed_policy`; as
-    vdx.render does).
+    The run's state comes from `vdx.loop.restore_run` (the one way the tools read a run), its
+    policy from `train.seed_policy`.
     """
     if not os.path.isfile(os.path.join(run_dir, log_lib.CONFIG_FILE)):
         raise DemoError(f"--expert {run_dir}: not a run directory (no {log_lib.CONFIG_FILE}); "
@@ -202,40 +199,17 @@ def load_policy(run_dir: str, seed_index: int = 0):
                         f"{config.num_seeds - 1} (the run has {config.num_seeds} seeds)")
     try:
         env = checks.make_env(config)
-        checks.set_matmul_precision(config.matmul_precision)
+        trainer, state, step = loop.restore_run(run_dir, config, env,
+                                                log=lambda m: print(m, file=sys.stderr))
     except checks.RunError as e:
         raise DemoError(f"--expert {run_dir}: {first_line(e)}") from None
-    if not os.path.isdir(os.path.join(run_dir, "checkpoints")):
-        raise DemoError(f"--expert {run_dir}: no checkpoint yet; accepted: a run with at least "
-                        f"one checkpoint")
-    trainer = train.make_train(config, env)
-    abstract = jax.eval_shape(lambda: train.init_seeds(trainer))
-    absl_logger = logging.getLogger("absl")  # orbax's notes about read-only options
-    absl_level = absl_logger.level
-    absl_logger.setLevel(logging.ERROR)
-    try:
-        checkpointer = ckpt_lib.Checkpointer(os.path.join(run_dir, "checkpoints"),
-                                             keep=config.keep_checkpoints, read_only=True)
-        try:
-            restored = checkpointer.restore_latest(abstract, config, replay=False,
-                                                   log=lambda m: print(m, file=sys.stderr))
-        finally:
-            checkpointer.close()
-    except ckpt_lib.CheckpointMismatch as e:
-        raise DemoError(f"--expert {run_dir}: {first_line(e)}") from None
-    finally:
-        absl_logger.setLevel(absl_level)
-    if restored is None:
-        raise DemoError(f"--expert {run_dir}: no readable checkpoint; accepted: a run with at "
-                        f"least one checkpoint")
-    state, meta = restored
     policy = train.seed_policy(trainer, state, seed_index)
 
     def policy_fn(obs, desired_goal):
         return policy(obs, desired_goal)
 
     policy_fn.description = (f"vdx run {os.path.abspath(run_dir)} (learner {config.learner}, "
-                             f"step {meta['step']}, seed index {seed_index})")
+                             f"step {step}, seed index {seed_index})")
     return config, env, policy_fn
 
 

@@ -7,6 +7,7 @@ import contextlib
 import dataclasses
 import errno
 import json
+import logging
 import os
 import sys
 import time
@@ -36,6 +37,38 @@ def eval_keys(config, step: int, num_seeds: int) -> jax.Array:
     run evaluates exactly as an uninterrupted one."""
     base = jax.random.key(config.seed + EVAL_SEED_OFFSET)
     return jax.random.split(jax.random.fold_in(base, step), num_seeds)
+
+
+def restore_run(run_dir: str, config: ml_collections.ConfigDict, env, log=print):
+    """(trainer, state, step) of RUN_DIR's latest checkpoint for `config` (its config.json) and
+    `env`: read-only (a live run may hold the workdir), without the replay buffers. The one way
+    the tools read a run (vdx.render, vdx.demos record, benchmarks/evaluate_checkpoint.py).
+    checks.RunError, one line not naming RUN_DIR, before anything compiles when there is no
+    checkpoint, and when none is readable or the checkpoint does not fit the config."""
+    if not os.path.isdir(os.path.join(run_dir, "checkpoints")):
+        raise checks.RunError("no checkpoint yet; accepted: a run with at least one checkpoint")
+    checks.set_matmul_precision(config.matmul_precision)
+    trainer = train.make_train(config, env)
+    abstract = jax.eval_shape(lambda: train.init_seeds(trainer))
+    absl_logger = logging.getLogger("absl")  # orbax's notes about read-only options
+    absl_level = absl_logger.level
+    absl_logger.setLevel(logging.ERROR)
+    try:
+        checkpointer = ckpt_lib.Checkpointer(os.path.join(run_dir, "checkpoints"),
+                                             keep=config.keep_checkpoints, read_only=True)
+        try:
+            restored = checkpointer.restore_latest(abstract, config, replay=False, log=log)
+        finally:
+            checkpointer.close()
+    except ckpt_lib.CheckpointMismatch as e:
+        raise checks.RunError(str(e).strip().splitlines()[0]) from None
+    finally:
+        absl_logger.setLevel(absl_level)
+    if restored is None:
+        raise checks.RunError("no readable checkpoint; accepted: a run with at least one "
+                              "checkpoint")
+    state, meta = restored
+    return trainer, state, int(meta["step"])
 
 
 def checkpoint_due(config, step: int, last_step: int, seconds_since: float) -> bool:

@@ -23,7 +23,6 @@ import sys
 import jax
 import numpy as np
 
-from vdx import checkpoint as ckpt_lib
 from vdx import checks, loop, train
 from vdx import logging as log_lib
 
@@ -149,21 +148,10 @@ def render_run(run_dir: str, out: str | None = None, seed_index: int = 0, fps: i
         raise RenderError(f"env {config.env_name!r} failed to render: "
                           f"{str(e).splitlines()[0] if str(e) else type(e).__name__} "
                           f"(MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r})") from None
-    checks.set_matmul_precision(config.matmul_precision)
-    trainer = train.make_train(config, env)
-    abstract = jax.eval_shape(lambda: train.init_seeds(trainer))
-    if not os.path.isdir(os.path.join(run_dir, "checkpoints")):
-        raise RenderError(f"{run_dir} has no checkpoint yet")
-    checkpointer = ckpt_lib.Checkpointer(os.path.join(run_dir, "checkpoints"),
-                                         keep=config.keep_checkpoints, read_only=True)
     try:
-        restored = checkpointer.restore_latest(abstract, config, replay=False, log=log)
-    finally:
-        checkpointer.close()
-    if restored is None:
-        raise RenderError(f"{run_dir} has no checkpoint yet")
-    state, meta = restored
-    step = meta["step"]
+        trainer, state, step = loop.restore_run(run_dir, config, env, log=log)
+    except checks.RunError as e:
+        raise RenderError(f"{run_dir}: {e}") from None
     policy = train.seed_policy(trainer, state, seed_index)
     frames, (ret, reached, final) = rollout(config, step, policy, env, seed_index,
                                             max_steps=max_steps)
