@@ -13,27 +13,22 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 
 import jax
 import numpy as np
 
 from vdx import checks, loop
-from vdx import logging as log_lib
 
 
 def evaluate_latest(run_dir: str, episodes: int | None = None) -> dict:
     """{"step": int, metric: [one float per seed]} of RUN_DIR's latest checkpoint."""
-    if not os.path.isfile(os.path.join(run_dir, log_lib.CONFIG_FILE)):
-        raise checks.RunError(f"{run_dir}: not a run directory (no {log_lib.CONFIG_FILE}); "
-                              f"accepted: the workdir of a `python -m vdx.run` training run")
-    config = log_lib.read_config(run_dir)
-    if episodes is not None:
-        if episodes < 1:
-            raise checks.RunError(f"--episodes={episodes}; accepted: an integer >= 1")
-        config.eval_episodes = episodes
+    if episodes is not None and episodes < 1:
+        raise checks.RunError(f"--episodes={episodes}; accepted: an integer >= 1")
     try:
+        config = loop.read_run_config(run_dir)
+        if episodes is not None:
+            config.eval_episodes = episodes
         env = checks.make_env(config)
         trainer, state, step = loop.restore_run(run_dir, config, env,
                                                 log=lambda m: print(m, file=sys.stderr))

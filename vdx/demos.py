@@ -190,10 +190,10 @@ def load_policy(run_dir: str, seed_index: int = 0):
     The run's state comes from `vdx.loop.restore_run` (the one way the tools read a run), its
     policy from `train.seed_policy`.
     """
-    if not os.path.isfile(os.path.join(run_dir, log_lib.CONFIG_FILE)):
-        raise DemoError(f"--expert {run_dir}: not a run directory (no {log_lib.CONFIG_FILE}); "
-                        f"accepted: the workdir of a `python -m vdx.run` training run")
-    config = log_lib.read_config(run_dir)
+    try:
+        config = loop.read_run_config(run_dir)
+    except checks.RunError as e:
+        raise DemoError(f"--expert {run_dir}: {first_line(e)}") from None
     if isinstance(seed_index, bool) or not 0 <= seed_index < config.num_seeds:
         raise DemoError(f"--seed-index={seed_index} is invalid for {run_dir}; accepted: 0 .. "
                         f"{config.num_seeds - 1} (the run has {config.num_seeds} seeds)")

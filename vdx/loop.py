@@ -39,8 +39,16 @@ def eval_keys(config, step: int, num_seeds: int) -> jax.Array:
     return jax.random.split(jax.random.fold_in(base, step), num_seeds)
 
 
+def read_run_config(run_dir: str) -> ml_collections.ConfigDict:
+    """RUN_DIR's config.json; checks.RunError, one line not naming RUN_DIR, when there is none."""
+    if not os.path.isfile(os.path.join(run_dir, log_lib.CONFIG_FILE)):
+        raise checks.RunError(f"not a run directory (no {log_lib.CONFIG_FILE}); accepted: the "
+                              f"workdir of a `python -m vdx.run` training run")
+    return log_lib.read_config(run_dir)
+
+
 def restore_run(run_dir: str, config: ml_collections.ConfigDict, env, log=print):
-    """(trainer, state, step) of RUN_DIR's latest checkpoint for `config` (its config.json) and
+    """(trainer, state, step) of RUN_DIR's latest checkpoint for `config` (`read_run_config`) and
     `env`: read-only (a live run may hold the workdir), without the replay buffers. The one way
     the tools read a run (vdx.render, vdx.demos record, benchmarks/evaluate_checkpoint.py).
     checks.RunError, one line not naming RUN_DIR, before anything compiles when there is no

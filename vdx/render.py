@@ -24,7 +24,6 @@ import jax
 import numpy as np
 
 from vdx import checks, loop, train
-from vdx import logging as log_lib
 
 STRIP_ENVS = ("CliffWalk",)
 
@@ -129,9 +128,10 @@ def render_run(run_dir: str, out: str | None = None, seed_index: int = 0, fps: i
                log=print, max_steps: int | None = None) -> str:
     kind = output_kind(out)
 
-    if not os.path.isfile(os.path.join(run_dir, log_lib.CONFIG_FILE)):
-        raise RenderError(f"{run_dir} is not a run directory (no {log_lib.CONFIG_FILE})")
-    config = log_lib.read_config(run_dir)
+    try:
+        config = loop.read_run_config(run_dir)
+    except checks.RunError as e:
+        raise RenderError(f"{run_dir}: {e}") from None
     if not 0 <= seed_index < config.num_seeds:
         raise RenderError(f"--seed-index={seed_index} is invalid: accepted: 0 .. "
                           f"{config.num_seeds - 1} (the run has {config.num_seeds} seeds)")
