@@ -78,9 +78,10 @@ with interrupt.Guard(lambda phase: f"vdx.run: interrupted while {phase}") as gua
                             "training to step 9"):
             print("chunk", flush=True)
             chunk(x).block_until_ready()
-        print("chunk ended", flush=True)
+            print("chunk ended", flush=True)
+        print(f"stop requested: {guard.stop_requested}", flush=True)
     except KeyboardInterrupt:
-        print("KeyboardInterrupt after the chunk", flush=True)
+        print("KeyboardInterrupt", flush=True)
 """
 
 
@@ -96,8 +97,9 @@ def _chunk(iterations: int) -> subprocess.Popen:
 @pytest.mark.parametrize("signum, again", [(signal.SIGINT, "Ctrl-C"), (signal.SIGTERM, "SIGTERM")])
 def test_ctrl_c_during_a_train_chunk_says_at_once_that_it_stops_when_the_chunk_ends(signum, again):
     """The first SIGINT (or SIGTERM) during a train chunk (a native call of minutes on a CPU)
-    prints the notice at once, naming the signal to send again, while the chunk still runs, and
-    is a KeyboardInterrupt (the loop's interrupted-at-step line) when the chunk returns."""
+    prints the notice at once, naming the signal to send again, while the chunk still runs; the
+    chunk ends normally (no KeyboardInterrupt inside it, so its result is kept) and the guard's
+    `stop_requested` tells the loop to save that step and stop."""
     proc = _chunk(1_000)  # seconds
     try:
         proc.send_signal(signum)
@@ -107,7 +109,7 @@ def test_ctrl_c_during_a_train_chunk_says_at_once_that_it_stops_when_the_chunk_e
     finally:
         proc.kill()
     assert proc.returncode == 0, err
-    assert out == "KeyboardInterrupt after the chunk\n" and err == "", (out, err)
+    assert out == "chunk ended\nstop requested: True\n" and err == "", (out, err)
 
 
 def test_a_second_ctrl_c_during_a_train_chunk_stops_at_once_with_status_130():

@@ -152,6 +152,46 @@ def test_resume_matches_uninterrupted(full_run, tiny, tmp_path, monkeypatch, cap
     assert resumed[-1]["wall_seconds"] >= resumed[2]["wall_seconds"]
 
 
+def test_ctrl_c_during_a_chunk_keeps_the_chunk(full_run, tiny, tmp_path, monkeypatch, capsys):
+    """A SIGINT that comes while the 3rd chunk runs (checkpoint_every=100: no save due before the
+    end) lets the chunk end, evaluates it and saves a checkpoint of its step, then stops with 130
+    naming that checkpoint; the same command resumes from it and the metrics equal the
+    uninterrupted run's, line for line (the chunk waited for is not thrown away)."""
+    import signal
+    _, full_dir = full_run
+    workdir = str(tmp_path / "stopped")
+    argv = ["--config", tiny, "--workdir", workdir]
+
+    from vdx import train
+    original = train.Trainer.sweep_chunk
+    calls = {"n": 0}
+
+    def signalled(self, num_steps, **kwargs):
+        fn = original(self, num_steps, **kwargs)
+
+        def chunk(state):
+            calls["n"] += 1
+            if calls["n"] == 3:
+                os.kill(os.getpid(), signal.SIGINT)  # the guard's handler: no KeyboardInterrupt
+            return fn(state)
+        return chunk
+
+    monkeypatch.setattr(train.Trainer, "sweep_chunk", signalled)
+    code = cli.main(argv + ["--config.checkpoint_every=100"], progress=False)
+    monkeypatch.undo()
+    err = capsys.readouterr().err
+    assert code == loop.EXIT_INTERRUPTED, err
+    assert "vdx.run: interrupted at step 75; the latest checkpoint is step 75; " in err, err
+    assert [r["step"] for r in log_lib.read_metrics(workdir)] == [0, 25, 50, 75]
+    assert sorted(os.listdir(os.path.join(workdir, "checkpoints"))) == ["75"]
+
+    assert cli.main(argv, progress=False) == loop.EXIT_OK
+    assert "resuming from the checkpoint of step 75" in capsys.readouterr().out
+    resumed = log_lib.read_metrics(workdir)
+    assert [r["step"] for r in resumed] == STEPS
+    assert _strip_timing(resumed) == _strip_timing(log_lib.read_metrics(full_dir))
+
+
 def test_checkpoint_cadence():
     """checkpoint_every (train steps) overrides checkpoint_minutes (wall clock since the last
     save); the last step always saves; both 0: every evaluation."""

@@ -8,10 +8,12 @@ first evaluation) are `Guard.native(phase)` blocks: there a watcher thread, woke
 itself (`signal.set_wakeup_fd`), runs the `on_exit` callbacks (the workdir lock, a save in
 flight), prints `message(phase)` and ends the process with `os._exit(130)` at once. Outside
 those blocks the signal is a KeyboardInterrupt as usual, which the loop turns into its
-interrupted-at-step line. A train chunk is a `Guard.deferred(notice, phase)` block: the main
-thread waits in native code until the chunk ends (minutes on a CPU), so the first signal prints
-`notice()` at once and becomes the KeyboardInterrupt when the chunk returns; a second one ends the
-process at once, like a signal in a native phase."""
+interrupted-at-step line. A train chunk with its evaluation and checkpoint is a
+`Guard.deferred(notice, phase)` block: the main thread waits in native code until the chunk ends
+(minutes on a CPU), so the first signal prints `notice()` at once and sets `stop_requested`, which
+the loop reads when the block's work is done (it saves a checkpoint of that step and stops, so the
+chunk waited for is kept); a second one ends the process at once, like a signal in a native
+phase."""
 
 from __future__ import annotations
 
@@ -37,6 +39,7 @@ class Guard:
         self.phase: str | None = None
         self._deferred = None  # (notice callable, phase) of a deferred block
         self._deferred_signals = 0
+        self.stop_requested = False  # a signal came during a deferred block
         self._lock = threading.Lock()
         self._saved = None
 
@@ -74,9 +77,9 @@ class Guard:
     def deferred(self, notice, phase: str):
         """Inside: the first signal prints `notice(again)` on stderr at once (made then: a save
         that ended meanwhile counts; "" prints nothing; `again` is how to send the second one:
-        "Ctrl-C" after a SIGINT, "SIGTERM" after a SIGTERM) and is a KeyboardInterrupt when the
-        main thread next runs Python (the block's native call returned); a second one ends the
-        process at once with `message(phase)` and status 130."""
+        "Ctrl-C" after a SIGINT, "SIGTERM" after a SIGTERM) and sets `stop_requested`, for the
+        caller to read after the block (no KeyboardInterrupt: the block's work is kept); a second
+        one ends the process at once with `message(phase)` and status 130."""
         before = self._deferred
         self._deferred, self._deferred_signals = (notice, phase), 0
         try:
@@ -87,6 +90,9 @@ class Guard:
     def _handler(self, signum, frame):
         if self.phase is not None:
             self._exit(self.phase)  # the watcher may not have run yet
+        if self._deferred is not None or self.stop_requested:
+            self.stop_requested = True  # the watcher prints the notice (or ends the process)
+            return
         raise KeyboardInterrupt
 
     def _watch(self, read: int) -> None:
@@ -101,6 +107,7 @@ class Guard:
                     self._exit(phase)
                 elif signals and deferred is not None:
                     notice, deferred_phase = deferred
+                    self.stop_requested = True
                     first = next(b for b in data if b in SIGNALS)
                     again = "Ctrl-C" if first == getattr(signal, "SIGINT", None) else "SIGTERM"
                     line = notice(again) if self._deferred_signals == 0 else ""

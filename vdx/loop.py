@@ -497,20 +497,9 @@ def _train_chunk(s: _Session, n: int) -> tuple[dict, float]:
             s.compiled[n] = fn.lower(s.state).compile() if hasattr(fn, "lower") else fn
         s.compile_seconds += time.time() - t0
     t0 = time.time()
-    end = s.step + n
-
-    def notice(again: str) -> str:  # made when the signal comes: a save may have ended since
-        if not sharding.is_primary():
-            return ""  # process 0's line; the others say nothing
-        saved = s.latest_complete()
-        kept = f"the latest checkpoint is step {saved}" if saved >= 0 else "no checkpoint yet"
-        return (f"vdx.run: stopping when the train chunk in progress ends at step {end}; "
-                f"{again} again to stop now ({kept})")
-
-    with s.guard.deferred(notice, f"training to step {end}"):
-        s.state, metrics = s.compiled[n](s.state)
-        s.checkpointer.check()  # a save that failed in the background stops the run here
-        metrics = sharding.gather(metrics, s.layout)  # waits for the chunk
+    s.state, metrics = s.compiled[n](s.state)
+    s.checkpointer.check()  # a save that failed in the background stops the run here
+    metrics = sharding.gather(metrics, s.layout)  # waits for the chunk
     train_means = {k: v.mean(axis=1) for k, v in metrics.items()}
     s.step += n
     steps_per_second = n / max(time.time() - t0, 1e-9)
@@ -523,10 +512,34 @@ def _train_chunk(s: _Session, n: int) -> tuple[dict, float]:
     return train_means, steps_per_second
 
 
+def _stop_notice(s: _Session, end: int):
+    """The line a first Ctrl-C (or SIGTERM) prints while the chunk to step `end` runs (made when
+    the signal comes: a save may have ended since); process 0's, the others say nothing."""
+    def notice(again: str) -> str:
+        if not sharding.is_primary():
+            return ""
+        saved = s.latest_complete()
+        kept = f"the latest checkpoint is step {saved}" if saved >= 0 else "no checkpoint yet"
+        return (f"vdx.run: stopping at step {end}, when the train chunk in progress, its "
+                f"evaluation and a checkpoint are done; {again} again to stop now ({kept})")
+    return notice
+
+
+def _stop_requested(s: _Session) -> bool:
+    """Whether a signal asked any process to stop (then they all stop at the same step)."""
+    stop = s.guard.stop_requested
+    if jax.process_count() > 1:
+        stop = bool(np.any(multihost_utils.process_allgather(np.int32(stop))))
+    return stop
+
+
 def _train(s: _Session) -> int | None:
     """Trains to `num_train_steps` in chunks of `eval_every`: after each, an evaluation and, when
-    due, a checkpoint (written in the background). None when done; the exit status of a Ctrl-C
-    (130) or of a full or unwritable disk (4, one line) otherwise."""
+    due, a checkpoint (written in the background). A first Ctrl-C (or SIGTERM) during a chunk
+    stops after it: its evaluation, a checkpoint of its step (waited for) and the
+    interrupted line, so the minutes of the chunk are kept (`interrupt.Guard.deferred`). None when
+    done; the exit status of a Ctrl-C (130) or of a full or unwritable disk (4, one line)
+    otherwise."""
     config, out = s.config, s.out
     start_step, total = s.step, config.num_train_steps
     out.start_bar(total, min(s.step, total))
@@ -538,20 +551,26 @@ def _train(s: _Session) -> int | None:
             s.last_rec = _evaluation(s, {}, None, start_step)
         while s.step < total:
             n = min(config.eval_every, total - s.step)
-            train_means, steps_per_second = _train_chunk(s, n)
-            doing = f"writing metrics.jsonl at step {s.step}"
-            s.last_rec = _evaluation(s, train_means, steps_per_second, start_step)
-            out.advance(n, "" if s.groups else console_lib.headline(s.last_rec))
-            due = checkpoint_due(config, s.step, s.last_checkpoint, time.time() - t_checkpoint)
-            if jax.process_count() > 1:  # the processes save together: process 0's clock decides
-                due = bool(multihost_utils.broadcast_one_to_all(np.int32(due)))
-            if due:
-                # blocks for the copy to host memory only; written in the background
-                doing = f"saving the checkpoint of step {s.step}"
-                t_checkpoint = time.time()
-                s.checkpointer.save(s.step, s.state, config=config, wall_seconds=s.wall(),
-                                    metrics_lines=s.log.lines)
-                s.last_checkpoint = s.step
+            with s.guard.deferred(_stop_notice(s, s.step + n), f"training to step {s.step + n}"):
+                train_means, steps_per_second = _train_chunk(s, n)
+                doing = f"writing metrics.jsonl at step {s.step}"
+                s.last_rec = _evaluation(s, train_means, steps_per_second, start_step)
+                out.advance(n, "" if s.groups else console_lib.headline(s.last_rec))
+                stop = _stop_requested(s) and s.step < total
+                due = checkpoint_due(config, s.step, s.last_checkpoint, time.time() - t_checkpoint)
+                if jax.process_count() > 1:  # the processes save together: process 0's clock
+                    due = bool(multihost_utils.broadcast_one_to_all(np.int32(due)))
+                if due or stop:
+                    # blocks for the copy to host memory only; written in the background
+                    doing = f"saving the checkpoint of step {s.step}"
+                    t_checkpoint = time.time()
+                    s.checkpointer.save(s.step, s.state, config=config, wall_seconds=s.wall(),
+                                        metrics_lines=s.log.lines)
+                    s.last_checkpoint = s.step
+                if stop:
+                    s.checkpointer.wait()
+            if stop:
+                raise KeyboardInterrupt  # the interrupted line, naming the checkpoint just saved
         s.checkpointer.wait()  # the last save
     except KeyboardInterrupt:
         out.close_bar()
