@@ -1,15 +1,17 @@
 """The pure parts of the benchmark scripts: throughput.py's variants and profile_step.py's
 attribution of device kernels to named scopes, plot_fetch_seeds.py's rows and collapse marks,
-plot_one_demo.py's rows."""
+plot_one_demo.py's rows, imitation_gait.py's speed, stride and closeness."""
 
 import json
 import os
 import sys
 
+import numpy as np
 import pytest
 from conftest import REPO
 
 sys.path.insert(0, os.path.join(REPO, "benchmarks"))
+import imitation_gait  # noqa: E402
 import plot_fetch_seeds  # noqa: E402
 import plot_one_demo  # noqa: E402
 import profile_step  # noqa: E402
@@ -93,3 +95,38 @@ def test_one_demo_rows_are_each_seeds_last_evaluation_with_falls_where_logged(tm
     assert (tmp_path / "p.png").stat().st_size > 0
     with pytest.raises(SystemExit, match="accepted: ENV:LEARNER=RUN_DIR"):
         plot_one_demo.main(["--run", vdi])
+
+
+def _gait_file(path, hz, speeds, phase_shift=0.0):
+    """A HalfCheetah-shaped file: joint angles sin(2 pi hz t + phase), qvel[0] the speed."""
+    from vdx import demofile
+    t = np.arange(1000) * 0.05
+    b = len(speeds)
+    obs = np.zeros((b, 1000, 16), np.float32)
+    obs[:, :, 2:8] = np.sin(2 * np.pi * hz * t + phase_shift)[None, :, None]
+    obs[:, :, 8:] = np.cos(2 * np.pi * hz * t)[None, :, None]
+    qvel = np.zeros((b, 1001, 9), np.float32)
+    qvel[:, :, 0] = np.asarray(speeds, np.float32)[:, None]
+    demos = demofile.Demonstrations(
+        obs=obs, actions=np.zeros((b, 1000, 6), np.float32), rewards=np.zeros((b, 1000), np.float32),
+        lengths=np.full((b,), 1000, np.int32), qpos=np.zeros((b, 1001, 9), np.float32), qvel=qvel,
+        returns=np.zeros((b,), np.float32), env_name="HalfCheetah-NonExploitable", env_kwargs={},
+        source="test", created="2026-12-21T00:00:00+00:00")
+    return demofile.save(demos, str(path))
+
+
+def test_gait_rows_give_speed_stride_and_closeness_to_the_shown_states(tmp_path, capsys):
+    demos = _gait_file(tmp_path / "demos.npz", hz=4.0, speeds=[8.0] * 5)
+    slow = _gait_file(tmp_path / "slow.npz", hz=4.0, speeds=[4.0])  # the same states, half speed
+    rows = imitation_gait.compare(demos, [slow], skip=200)
+    assert [r["x_velocity_fraction"] for r in rows] == [1.0] * 4 + [0.5]
+    assert all(r["stride_hz"] == 4.0 for r in rows)
+    assert rows[-1]["stride_length"] == 1.0 and rows[0]["stride_length"] == 2.0
+    assert rows[-1]["nn_shown"] == rows[0]["nn_shown"]  # as close as an expert trajectory
+    assert rows[-1]["nn_all"] < 0.05
+    out = tmp_path / "gait.json"
+    assert imitation_gait.main(["--demos", demos, slow, "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["rows"][-1]["x_velocity"] == 4.0
+    assert imitation_gait.main(["--demos", demos, str(tmp_path / "missing.npz")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("imitation_gait: error: ") and "missing.npz" in err[0]
