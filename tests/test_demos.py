@@ -653,6 +653,53 @@ def test_evaluate_checkpoint_repeats_the_evaluation_of_the_saved_state(pointmass
     assert "not a run directory" in err
 
 
+def test_evaluate_checkpoint_along_a_demonstration_file(tmp_path, capsys):
+    """--along: a VDI run's evaluation metrics (demo distance, the value check) along a file's
+    trajectory, equal to the learner's hook on the same states; one-line exit 2 for a learner
+    without one, a trajectory out of range and a file of another observation size."""
+    sys.path.insert(0, os.path.join(REPO, "benchmarks"))
+    import evaluate_checkpoint
+    from vdx import checkpoint as ckpt_lib
+    from vdx import checks, cli, train
+    from vdx import logging as log_lib
+
+    def saved_run(config_file, name):
+        workdir = str(tmp_path / name)
+        os.makedirs(workdir)
+        config = cli.parse_args(["--config", config_file, "--workdir", workdir])[0]
+        trainer = train.make_train(config, checks.make_env(config))
+        state = train.init_seeds(trainer)
+        log_lib.write_config(workdir, config)
+        checkpointer = ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints"))
+        try:
+            checkpointer.save(3, state, config=config, wall_seconds=0.0, metrics_lines=0)
+        finally:
+            checkpointer.close()
+        return workdir, trainer, state
+
+    run_dir, trainer, state = saved_run("experiments/pointmass_vdi.py:smoke", "vdi")
+    path = os.path.join(REPO, "demos", "pointmass_path.npz")
+    assert evaluate_checkpoint.main([run_dir, "--along", path, "--skip", "2"]) == 0
+    (row,) = [json.loads(line) for line in capsys.readouterr().out.strip().splitlines()]
+    assert (row["step"], row["along"], row["trajectory"]) == (3, path, 0)
+    demos = F.load(path, check_env=False)
+    obs = np.asarray(demos.obs[0, 2:int(demos.lengths[0])], np.float32)[None]
+    reference = jax.vmap(trainer.learner.evaluate, in_axes=(0, None))(
+        state.learner, train.episode_record(obs, np.ones(obs.shape[:2], np.float32),
+                                            np.zeros(1, np.float32)))
+    assert len(row["eval_q_value"]) == trainer.config.num_seeds
+    for name in ("eval_demo_distance", "eval_q_value", "eval_q_fixed_point"):
+        np.testing.assert_allclose(row[name], reference[name], rtol=1e-5, atol=1e-6)
+    td3_dir, _, _ = saved_run("experiments/pointmass_td3.py:smoke", "td3")
+    other = os.path.join(REPO, "demos", "halfcheetah_nonexploitable_smoke.npz")
+    for argv, needle in [([td3_dir, "--along", path], "accepted: a run of vdi, bc or gail"),
+                         ([run_dir, "--along", path, "--trajectories", "5"], "--trajectories [5]"),
+                         ([run_dir, "--along", other], "observations of size 16")]:
+        assert evaluate_checkpoint.main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and err.startswith("evaluate_checkpoint: error: ") and needle in err
+
+
 def test_record_on_locomotion_env(tmp_path):
     """Records a fixed policy on the MJX HalfCheetah and reads it back bit-identical; the stored
     observations are what the env observes in qpos/qvel, and another variant derives from them."""

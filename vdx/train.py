@@ -383,17 +383,26 @@ class Trainer:
         metrics = {"eval_return": jnp.mean(ret)}
         if learner_metrics is not None:
             obs, mask, step_metrics = visited  # (T, E, ...): time-major from the scan
-            episodes = {"obs": jnp.concatenate([env_state.obs[:, None],
-                                                jnp.swapaxes(obs, 0, 1)], axis=1),
-                        "mask": jnp.concatenate([ones[:, None], mask.T], axis=1),
-                        "return": ret, "step_mask": mask.T,
-                        "env_metrics": {k: x.T for k, x in step_metrics.items()}}
+            episodes = episode_record(
+                jnp.concatenate([env_state.obs[:, None], jnp.swapaxes(obs, 0, 1)], axis=1),
+                jnp.concatenate([ones[:, None], mask.T], axis=1), ret,
+                {k: x.T for k, x in step_metrics.items()})
             metrics.update(learner_metrics(state.learner, episodes))
         if env.goal_size:
             metrics["eval_success_any"] = jnp.mean(reached)
             metrics["eval_success_final"] = jnp.mean(final.success)
         metrics.update(env.exact_evaluation(functools.partial(self.act, state)))
         return metrics
+
+
+def episode_record(obs: jax.Array, mask: jax.Array, returns: jax.Array,
+                   env_metrics: dict | None = None) -> dict:
+    """What a learner's `evaluate` hook sees of E episodes: `obs` (E, T + 1, n) from the first
+    observation on, `mask` (E, T + 1) (1 while the episode runs; the first is always 1),
+    `return` (E,), `step_mask` (E, T) (the step was taken: mask[:, 1:]) and `env_metrics`
+    {name: (E, T)} (the env's per-step terms, where it has them)."""
+    return {"obs": obs, "mask": mask, "return": returns, "step_mask": mask[:, 1:],
+            "env_metrics": dict(env_metrics or {})}
 
 
 def make_train(config: ml_collections.ConfigDict, env: envs.Env | None = None) -> Trainer:
