@@ -571,22 +571,28 @@ def pointmass_run(tmp_path_factory):
     step 7: what load_policy restores must be that policy, not a fresh init. (No training:
     compiling a train chunk costs ~30 s on a cold 2-core CPU and adds nothing to what
     load_policy reads.)"""
+    workdir = str(tmp_path_factory.mktemp("pm_run") / "run")
+    shift = lambda x: x + 0.05 if jnp.issubdtype(x.dtype, jnp.floating) else x  # noqa: E731
+    return _saved_run("experiments/pointmass_td3.py:smoke", workdir, 7, shift)
+
+
+def _saved_run(config_file: str, workdir: str, step: int, change=None):
+    """(workdir, trainer, state): a run directory as vdx.run writes it (config.json,
+    checkpoints/<step>/) holding the initial state of `config_file`, its learner's leaves passed
+    through `change` when given; no training."""
     from vdx import checkpoint as ckpt_lib
     from vdx import checks, cli, train
     from vdx import logging as log_lib
-    workdir = str(tmp_path_factory.mktemp("pm_run") / "run")
     os.makedirs(workdir)
-    config = cli.parse_args(["--config", "experiments/pointmass_td3.py:smoke",
-                             "--workdir", workdir])[0]
+    config = cli.parse_args(["--config", config_file, "--workdir", workdir])[0]
     trainer = train.make_train(config, checks.make_env(config))
     state = train.init_seeds(trainer)
-    shifted = jax.tree.map(lambda x: x + 0.05 if jnp.issubdtype(x.dtype, jnp.floating) else x,
-                           state.learner)
-    state = state.replace(learner=shifted)
+    if change is not None:
+        state = state.replace(learner=jax.tree.map(change, state.learner))
     log_lib.write_config(workdir, config)
     checkpointer = ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints"))
     try:
-        checkpointer.save(7, state, config=config, wall_seconds=0.0, metrics_lines=0)
+        checkpointer.save(step, state, config=config, wall_seconds=0.0, metrics_lines=0)
     finally:
         checkpointer.close()
     return workdir, trainer, state
@@ -659,23 +665,10 @@ def test_evaluate_checkpoint_along_a_demonstration_file(tmp_path, capsys):
     without one, a trajectory out of range and a file of another observation size."""
     sys.path.insert(0, os.path.join(REPO, "benchmarks"))
     import evaluate_checkpoint
-    from vdx import checkpoint as ckpt_lib
-    from vdx import checks, cli, train
-    from vdx import logging as log_lib
+    from vdx import train
 
     def saved_run(config_file, name):
-        workdir = str(tmp_path / name)
-        os.makedirs(workdir)
-        config = cli.parse_args(["--config", config_file, "--workdir", workdir])[0]
-        trainer = train.make_train(config, checks.make_env(config))
-        state = train.init_seeds(trainer)
-        log_lib.write_config(workdir, config)
-        checkpointer = ckpt_lib.Checkpointer(os.path.join(workdir, "checkpoints"))
-        try:
-            checkpointer.save(3, state, config=config, wall_seconds=0.0, metrics_lines=0)
-        finally:
-            checkpointer.close()
-        return workdir, trainer, state
+        return _saved_run(config_file, str(tmp_path / name), 3)
 
     run_dir, trainer, state = saved_run("experiments/pointmass_vdi.py:smoke", "vdi")
     path = os.path.join(REPO, "demos", "pointmass_path.npz")
