@@ -44,7 +44,9 @@ def _batch(goal=GOAL, next_ag=NEXT_AG):
 def _learner_update(c, env, module, batch, future, update_index=20_000):
     learner = module.make(c, env)
     state = learner.init(tuple(jax.random.split(jax.random.key(0), learner.num_init_keys)),
-                         {k: jnp.float32(0.01) for k in module.HYPERPARAMETERS})
+                         {**train.default_hparams(c),  # the config's; learning rates 0.01
+                          **{k: jnp.float32(0.01) for k in module.HYPERPARAMETERS
+                             if k.endswith("_lr")}})
     fut = batch.replace(next_achieved_goal=jnp.asarray(FUTURE_AG))
     pair = buffers.FutureSample(now=batch, future=fut, offset=jnp.zeros((B,), jnp.int32),
                                 weight=jnp.ones((B,)), horizon=jnp.ones((B,), jnp.int32))
@@ -193,3 +195,30 @@ def test_new_options_fail_in_one_line(field, value):
     with pytest.raises(config_lib.ConfigError) as err:
         train.validate(c)
     assert f"config.{field}=" in str(err.value) and "\n" not in str(err.value)
+
+
+def test_her_at_relabel_probability_0_is_td3_and_one_sweep_holds_both():
+    """Figure 2's TD3 and TD3+HER in one compiled program (issue 24, item 2): swept over
+    `relabel_probability`, the p = 0 seed (the "recomputed" reward) is TD3 update for update
+    (the same batches, target noise and rewards), the p = 0.8 seed is HER's own run."""
+    def run(learner, relabel=None):
+        c = config_lib.smoke(presets.pointmass(learner))
+        c.update_from_flattened_dict({"learner": learner, "num_seeds": 2, "min_replay_size": 32,
+                                      "actor_burnin": 0, "policy_delay": 1})
+        if relabel is not None:
+            c.sweep.relabel_probability = relabel
+        train.validate(c)
+        trainer = train.make_train(c)
+        state, metrics = trainer.sweep_chunk(30)(train.init_seeds(trainer))
+        learner_state = state.learner.ac if learner == "her" else state.learner
+        return jax.tree.map(np.asarray, (learner_state, metrics["critic_loss"]))
+
+    (swept, swept_loss), (plain, plain_loss) = run("her", [0.0, 0.8]), run("td3")
+    (her_run, her_loss) = run("her")
+    assert float(np.abs(swept_loss[1] - swept_loss[0]).max()) > 1e-3  # the two seeds differ
+    for a, b in zip(jax.tree.leaves(swept), jax.tree.leaves(plain)):
+        np.testing.assert_allclose(a[0], b[0], rtol=1e-5, atol=1e-6)  # p = 0: TD3's seed 0
+    for a, b in zip(jax.tree.leaves(swept), jax.tree.leaves(her_run)):
+        np.testing.assert_allclose(a[1], b[1], rtol=1e-5, atol=1e-6)  # p = 0.8: HER's seed 1
+    np.testing.assert_allclose(swept_loss[0], plain_loss[0], rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(swept_loss[1], her_loss[1], rtol=1e-5, atol=1e-7)

@@ -47,8 +47,9 @@ def test_seed_sweep_equals_each_seed_alone(trainer_and_sweep):
         # up to 2e-4 over 80 steps; different seeds differ by O(0.1))
         for a, b in zip(alone, in_sweep):
             np.testing.assert_allclose(a, b, rtol=1e-2, atol=1e-3)
-    # different seeds learned different parameters
-    leaf = jax.tree.leaves(swept.learner)[-1]
+    # different seeds learned different parameters (the last weight matrix; scalar leaves such
+    # as HER's relabel probability are the same hyper-parameter in both)
+    leaf = [x for x in jax.tree.leaves(swept.learner) if x.ndim == 3][-1]
     assert not np.allclose(leaf[0], leaf[1])
 
 

@@ -18,6 +18,10 @@ The paper's section 3.1 explains why HER is biased in stochastic domains (hindsi
 
 As a learner: TD3 (`vdx.agents.td3`) whose critic batch is a (transition, future transition)
 pair sample, relabelled before the TD target y = r + gamma (1 - terminated) min_i Q'_i(s', a').
+The relabelling probability is sweepable (`--config.sweep.relabel_probability`). At p = 0 with
+the "recomputed" reward the learner is TD3, update for update (the same batch, target noise and
+reward; tests/test_her_uvd_protocol.py), so Figure 2's TD3 and TD3+HER seeds can share one
+compiled program.
 """
 
 from __future__ import annotations
@@ -25,13 +29,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import ml_collections
+from flax import struct
 
 import envs
 from vdx.agents import td3
 from vdx.config import CHOICES
 from vdx.agents.base import Learner, Sample
 
-HYPERPARAMETERS = td3.HYPERPARAMETERS
+HYPERPARAMETERS = {**td3.HYPERPARAMETERS, "relabel_probability": "her.relabel_probability"}
 # her.strategy -> the buffer's offset distribution of the relabelling goal
 OFFSETS = {"future": "uniform", "final": "final"}
 
@@ -52,6 +57,12 @@ def relabelled_reward(env: envs.Env, mode: str, next_achieved_goal: jax.Array,
     return env.compute_reward(achieved, goal)
 
 
+@struct.dataclass
+class State:
+    ac: td3.ActorCriticState  # actor, twin critics, their targets and optimiser states
+    relabel_probability: jax.Array  # () this seed's p (a sweepable hyper-parameter)
+
+
 def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     c = config
     if c.her.reward not in CHOICES["her.reward"]:
@@ -61,23 +72,27 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
     critic_sample = Sample(batch_size=c.batch_size, future=True,
                            offsets=OFFSETS[c.her.strategy], max_offset=None, gamma=c.gamma)
 
-    def update(params, draw, keys, update_index):
+    def init(keys, hparams):
+        return State(ac=td3.init_state(ac, env, keys[0], hparams),
+                     relabel_probability=jnp.float32(hparams["relabel_probability"]))
+
+    def update(state: State, draw, keys, update_index):
         _, batch_key, target_key = keys
         sample_key, relabel_key, _ = jax.random.split(batch_key, 3)
         sample = draw("critic", sample_key)
         batch = sample.now
         goal = relabel(relabel_key, batch.desired_goal, sample.future.next_achieved_goal,
-                       c.her.relabel_probability)
+                       state.relabel_probability)
         reward = relabelled_reward(env, c.her.reward, batch.next_achieved_goal,
                                    sample.future.next_achieved_goal, goal)
-        return td3.learn(ac, params, batch, goal,
-                         lambda bootstrap, s2, a2: (reward + bootstrap, {}),
-                         target_key, update_index, c.actor_burnin)
+        params, metrics = td3.learn(ac, state.ac, batch, goal,
+                                    lambda bootstrap, s2, a2: (reward + bootstrap, {}),
+                                    target_key, update_index, c.actor_burnin)
+        return state.replace(ac=params), metrics
 
     return Learner(
         name="her", samples={"critic": critic_sample}, losses=("critic_loss", "actor_loss"),
-        init=lambda keys, hparams: td3.init_state(ac, env, keys[0], hparams),
-        update=update,
-        act=lambda params, obs, goal, behaviour: td3.act(ac, params, obs, goal, behaviour,
-                                                         c.explore_with_target_policy),
+        init=init, update=update,
+        act=lambda state, obs, goal, behaviour: td3.act(ac, state.ac, obs, goal, behaviour,
+                                                        c.explore_with_target_policy),
         summarize=td3.summarize)
