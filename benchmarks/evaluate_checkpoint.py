@@ -105,6 +105,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="with --along: steps left out at each trajectory's start")
     args = parser.parse_args(argv)
     try:
+        if args.along is not None and args.episodes is not None:
+            raise checks.RunError("--episodes with --along; accepted: one of them (--along "
+                                  "evaluates the file's trajectories, not new episodes)")
+        if args.along is None and (args.trajectories != "0" or args.skip != 0):
+            raise checks.RunError("--trajectories/--skip without --along; accepted: them with "
+                                  "--along FILE.npz")
         if args.along is None:
             records = [evaluate_latest(args.run_dir, args.episodes)]
         else:

@@ -687,7 +687,9 @@ def test_evaluate_checkpoint_along_a_demonstration_file(tmp_path, capsys):
     other = os.path.join(REPO, "demos", "halfcheetah_nonexploitable_smoke.npz")
     for argv, needle in [([td3_dir, "--along", path], "accepted: a run of vdi, bc or gail"),
                          ([run_dir, "--along", path, "--trajectories", "5"], "--trajectories [5]"),
-                         ([run_dir, "--along", other], "observations of size 16")]:
+                         ([run_dir, "--along", other], "observations of size 16"),
+                         ([run_dir, "--along", path, "--episodes", "3"], "--episodes with --along"),
+                         ([run_dir, "--skip", "2"], "without --along")]:
         assert evaluate_checkpoint.main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert "\n" not in err and err.startswith("evaluate_checkpoint: error: ") and needle in err
