@@ -6,7 +6,9 @@ device kernels summed by the named scope they come from.
 
 The trainer and learners mark their parts with `jax.named_scope` (vdx/train.py: act, env_step,
 buffer_add, sample_<name>, divergence_check, metrics; vdx/agents/td3.py: td_target,
-critic_step, actor_step, target_update; vdx/agents/uvd.py: flow_step). Every device event of
+critic_step, actor_step, target_update; vdx/agents/uvd.py: flow_step; vdx/agents/vdi.py:
+density_refresh, flow_step, td_target, critic_step, actor_step, action_diagnostics,
+target_update; bc.py: actor_step; gail.py: ppo_step, discriminator_step). Every device event of
 the trace names its HLO instruction (`hlo_op`); the compiled program's HLO text gives that
 instruction's `op_name`, the path of scopes it was traced under; a kernel counts towards the
 innermost scope of `SCOPES` in that path ("other" where none). Also reported: the chunk's
@@ -33,9 +35,10 @@ import numpy as np
 import throughput  # benchmarks/throughput.py (this script's directory is on sys.path)
 from vdx import train
 
-SCOPES = ("act", "env_step", "buffer_add", "sample_critic", "sample_density", "td_target",
-          "critic_step", "actor_step", "target_update", "flow_step", "divergence_check",
-          "metrics")
+SCOPES = ("act", "env_step", "buffer_add", "sample_critic", "sample_density", "sample_visited",
+          "td_target", "critic_step", "actor_step", "target_update", "flow_step",
+          "density_refresh", "action_diagnostics", "ppo_step", "discriminator_step",
+          "divergence_check", "metrics")
 _INSTRUCTION = re.compile(r'^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?metadata=\{[^}]*op_name="([^"]*)"')
 
 

@@ -46,6 +46,25 @@ def test_kernels_count_towards_the_innermost_named_scope():
     assert profile_step.busy_seconds(events[:3]) == pytest.approx(19e-6)
 
 
+@pytest.mark.parametrize("learner,scopes", [
+    ("vdi", {"density_refresh", "flow_step", "sample_density", "td_target", "critic_step",
+             "actor_step", "action_diagnostics", "target_update"}),
+    ("bc", {"actor_step", "sample_visited"}),
+    ("gail", {"ppo_step", "discriminator_step"})])
+def test_imitation_learners_name_the_scopes_a_profile_attributes(learner, scopes):
+    """Each part of an imitation learner's update is a named scope of profile_step.SCOPES: its
+    compiled chunk holds instructions of each (the GPU profile of issue 24 splits by them)."""
+    import jax
+
+    from vdx import cli, train
+    c = cli.load_config_file(os.path.join(REPO, "experiments", f"pointmass_{learner}.py:smoke"))
+    trainer = train.make_train(c)
+    state = jax.eval_shape(lambda: train.init_seeds(trainer))
+    hlo = trainer.sweep_chunk(2).lower(state).compile().as_text()
+    found = {profile_step.scope_of(name) for name in profile_step.op_names(hlo).values()}
+    assert scopes <= found, scopes - found
+
+
 def test_fetch_seed_rows_take_the_record_at_the_mark_and_flag_collapsed_critics(tmp_path):
     recs = [{"step": 0, "env_steps": 0, "eval_success_final/seeds": [0.0, 0.0]}]
     for step, success, q_max, sat in ((1, [0.2, 0.0], [-3.0, -49.5], [0.0, 0.9]),

@@ -70,8 +70,10 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         pair_key, visited_key = keys
         idx = jax.random.randint(pair_key, (c.batch_size,), 0, num_pairs)
         s, a = norm(state, states[idx]), actions[idx]
-        params, opt, loss, _ = optim.gradient_step(
-            lambda p: (bc_loss(policy, p, s, a), None), state.actor, state.actor_opt, optimizer)
+        with jax.named_scope("actor_step"):
+            params, opt, loss, _ = optim.gradient_step(
+                lambda p: (bc_loss(policy, p, s, a), None), state.actor, state.actor_opt,
+                optimizer)
         visited = norm(state, draw("visited", visited_key).obs)
         demo = norm(state, states)
         distance = jnp.sqrt(jnp.min(jnp.sum((visited[:, None] - demo[None]) ** 2, -1), -1))

@@ -342,8 +342,10 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         # the reward of the discriminator that was current when the steps were taken
         rewards = discriminator_reward(
             logits(state.discriminator, disc_input(state, tr.obs, tr.action)), g.reward)
-        state, ppo_metrics = ppo_update(state, rollout, rewards, ppo_key)
-        state, disc_metrics = discriminator_update(state, rollout, disc_key)
+        with jax.named_scope("ppo_step"):
+            state, ppo_metrics = ppo_update(state, rollout, rewards, ppo_key)
+        with jax.named_scope("discriminator_step"):
+            state, disc_metrics = discriminator_update(state, rollout, disc_key)
         return state, {**ppo_metrics, **disc_metrics, "gail_reward": jnp.mean(rewards)}
 
     return Learner(

@@ -327,22 +327,25 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
             noise = jnp.clip(c.target_noise * jax.random.normal(key, a2.shape),
                              -c.target_noise_clip, c.target_noise_clip)
             a2 = jnp.clip(a2 + noise, -1.0, 1.0)
-        alive = 1.0 - batch.terminated
-        td = c.gamma * alive * jnp.min(critic.apply({"params": state.target_critic}, s2, a2,
-                                                    goal), axis=0)
-        f = future_density(state.target_flows["F"], goal, s, batch.action, fp)
-        y = jax.lax.stop_gradient(alive * critic_target(td, f, v.temporal_smoothing))
+        with jax.named_scope("td_target"):
+            alive = 1.0 - batch.terminated
+            td = c.gamma * alive * jnp.min(critic.apply({"params": state.target_critic}, s2, a2,
+                                                        goal), axis=0)
+            f = future_density(state.target_flows["F"], goal, s, batch.action, fp)
+            y = jax.lax.stop_gradient(alive * critic_target(td, f, v.temporal_smoothing))
 
         def loss(p):
             q = critic.apply({"params": p}, s, batch.action, goal)
             return jnp.sum(jnp.mean(td_loss(q, y[None]), axis=-1)), jnp.mean(q[0])
 
-        params, opt, value, q_mean = optim.gradient_step(loss, state.critic, state.critic_opt,
-                                                         critic_optimizer)
+        with jax.named_scope("critic_step"):
+            params, opt, value, q_mean = optim.gradient_step(loss, state.critic,
+                                                             state.critic_opt, critic_optimizer)
         k = update_index - v.density_burnin + 1  # critic updates done, this one included
-        target = jax.lax.cond(k % v.critic_target_period == 0,
-                              lambda t: optim_polyak(t, params, c.tau), lambda t: t,
-                              state.target_critic)
+        with jax.named_scope("target_update"):
+            target = jax.lax.cond(k % v.critic_target_period == 0,
+                                  lambda t: optim_polyak(t, params, c.tau), lambda t: t,
+                                  state.target_critic)
         metrics = {"critic_loss": value, "q_mean": q_mean, "target_mean": jnp.mean(y),
                    "density_value": jnp.mean(f),
                    "bound_active_fraction": jnp.mean((f > td).astype(jnp.float32))}
@@ -358,13 +361,16 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
             q = critic.apply({"params": state.critic}, s, a, goal)[0]
             return -jnp.mean(q) + state.actor_preactivation_l2 * jnp.mean(x ** 2), a
 
-        params, opt, value, a = optim.gradient_step(loss, state.actor, state.actor_opt,
-                                                    actor_optimizer)
-        metrics = {"actor_loss": value,
-                   **action_diagnostics(s[:DIAGNOSTIC_ROWS], a[:DIAGNOSTIC_ROWS],
-                                        goal[:DIAGNOSTIC_ROWS], state)}
-        return state.replace(actor=params, actor_opt=opt,
-                             target_actor=optim_polyak(state.target_actor, params, c.tau)), metrics
+        with jax.named_scope("actor_step"):
+            params, opt, value, a = optim.gradient_step(loss, state.actor, state.actor_opt,
+                                                        actor_optimizer)
+        with jax.named_scope("action_diagnostics"):
+            metrics = {"actor_loss": value,
+                       **action_diagnostics(s[:DIAGNOSTIC_ROWS], a[:DIAGNOSTIC_ROWS],
+                                            goal[:DIAGNOSTIC_ROWS], state)}
+        with jax.named_scope("target_update"):
+            target_actor = optim_polyak(state.target_actor, params, c.tau)
+        return state.replace(actor=params, actor_opt=opt, target_actor=target_actor), metrics
 
     def action_diagnostics(s, a, goal, state: State):
         """Where the policy's actions go (before this update's step): `action_saturation`, the
@@ -382,8 +388,10 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
 
     def update(state: State, draw, keys, update_index):
         flow_key, critic_key, actor_key = keys
-        state = refresh(state, update_index)
-        state, metrics = flow_update(state, draw, flow_key)
+        with jax.named_scope("density_refresh"):
+            state = refresh(state, update_index)
+        with jax.named_scope("flow_step"):
+            state, metrics = flow_update(state, draw, flow_key)
         sample_key, uniform_key, noise_key = jax.random.split(critic_key, 3)
         batch = draw("critic", sample_key)
         demo = norm(state, raw_demos)
