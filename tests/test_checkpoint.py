@@ -121,6 +121,30 @@ def test_interrupted_saves_fall_back_to_last_complete(tmp_path):
     assert c.restore_latest(jax.eval_shape(make_state))[1]["step"] == 4
 
 
+def test_an_intact_checkpoint_of_another_train_state_stops_and_moves_nothing(tmp_path):
+    """A checkpoint written by other code (here: the learner's state gained a field, as HER's
+    relabel probability did) is no damage: restore_latest raises CheckpointMismatch naming the
+    leaves that differ, in one line, and the run's checkpoints stay where they are."""
+    directory = tmp_path / "ckpt"
+    c = ckpt_lib.Checkpointer(directory, keep=3)
+    save(c, 1, make_state(1))
+    save(c, 2, make_state(2))
+    c.close()
+
+    def grown(seed=0):
+        state = make_state(seed)
+        return state.replace(params={**state.params, "relabel_probability": jnp.zeros((2,))})
+
+    c = ckpt_lib.Checkpointer(directory, keep=3)
+    with pytest.raises(ckpt_lib.CheckpointMismatch) as err:
+        c.restore_latest(jax.eval_shape(grown), log=pytest.fail)
+    message = str(err.value)
+    assert "\n" not in message and f"checkpoint {directory / '2'} is intact" in message
+    assert "only this code has params/relabel_probability" in message, message
+    assert c.steps() == [1, 2] and not os.path.exists(str(directory) + ".incomplete")
+    assert c.restore_latest(jax.eval_shape(make_state))[1]["step"] == 2  # the code that wrote it
+
+
 def test_read_only_never_moves_anything(tmp_path):
     directory = tmp_path / "ckpt"
     c = ckpt_lib.Checkpointer(directory)

@@ -32,7 +32,10 @@ it (atomically); a restore verifies the files it reads against it first. A step 
 is unreadable, damaged (a file whose bytes differ from its checksum, even at the same size) or
 without its checksums although its meta says it has them (a save killed between the two) is
 moved to `<workdir>/checkpoints.incomplete/` with a warning, and the previous step is restored
-instead. Checkpoints of format 1 (before checksums) are restored unverified. The last `keep`
+instead. A step whose files match their checksums but do not restore into the code's train state
+(written by another version of vdx, e.g. a learner whose state gained a field) is no damage: the
+restore stops with CheckpointMismatch, naming the leaves that differ, and nothing is moved.
+Checkpoints of format 1 (before checksums) are restored unverified. The last `keep`
 checkpoints are kept.
 
 A checkpoint is only restored into a run of the same config: every field must match except
@@ -241,6 +244,43 @@ def _split(tree) -> tuple[dict, dict, dict]:
                     else jax.eval_shape(jax.random.key_data, leaf))
         (replay if parts[0] == REPLAY_PREFIX else learner)[parts] = leaf
     return _nest(learner), _nest(replay), key_impls
+
+
+def _first_line(error: Exception) -> str:
+    return f"{type(error).__name__}: {(str(error).splitlines() or [''])[0][:200]}"
+
+
+def _saved_learner_paths(step_dir: str) -> set[str] | None:
+    """The leaf paths of a checkpoint's `learner` item from orbax's metadata (no array read);
+    None where this orbax cannot read them."""
+    try:
+        with _quiet():
+            metadata = _ocp().StandardCheckpointer().metadata(os.path.join(step_dir, "learner"))
+        tree = getattr(metadata, "item_metadata", metadata)
+        tree = getattr(tree, "tree", tree)
+        flat = jax.tree_util.tree_flatten_with_path(dict(tree))[0]
+    except Exception:  # noqa: BLE001 - the difference is a courtesy of the error message
+        return None
+    return {"/".join(_path_parts(path)) for path, _ in flat} or None
+
+
+def _structure_difference(step_dir: str, abstract_state) -> str | None:
+    """Which train-state leaves the checkpoint has that the code has not, and the reverse,
+    e.g. "the checkpoint has learner/actor/...; this code has learner/ac/actor/..."."""
+    saved = _saved_learner_paths(step_dir)
+    if saved is None:
+        return None
+    flat = {}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(_split(abstract_state)[0])[0]:
+        flat["/".join(_path_parts(path))] = leaf
+    only_saved, only_code = sorted(saved - set(flat)), sorted(set(flat) - saved)
+    if not only_saved and not only_code:
+        return None
+    show = lambda paths: ", ".join(paths[:3]) + (f" and {len(paths) - 3} more"
+                                                 if len(paths) > 3 else "")
+    parts = ([f"only the checkpoint has {show(only_saved)}"] if only_saved else []) + (
+        [f"only this code has {show(only_code)}"] if only_code else [])
+    return "; ".join(parts)
 
 
 def _size(leaf) -> int:
@@ -563,7 +603,17 @@ class Checkpointer:
             try:
                 return self.restore(abstract_state, step, replay=replay, sharding=sharding)
             except Exception as e:  # noqa: BLE001
-                self._quarantine(step, e, log)
+                if not verified:
+                    self._quarantine(step, e, log)
+                    continue
+                # its bytes are what was written: not damage but another train state (the code
+                # changed); moving it aside and starting over would lose the run
+                raise CheckpointMismatch(
+                    f"checkpoint {step_dir} is intact (its files match their checksums) but "
+                    f"does not fit this code's train state "
+                    f"({_structure_difference(step_dir, abstract_state) or _first_line(e)}); "
+                    f"resume with the vdx version that wrote it or choose another --workdir"
+                ) from None
         return None
 
     def _quarantine(self, step: int, error: Exception, log) -> None:
