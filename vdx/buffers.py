@@ -227,8 +227,8 @@ def sample_future(buffer: ReplayBuffer, key: jax.Array, batch_size: int, *, gamm
     - "final": j = T - 1, the last stored transition of t's episode, weight 1 (HER's "final").
 
     T is found by gathering the episode ids of rows t .. t + J - 1 (J = min(max_offset,
-    max_episode_length), static) and counting the leading run equal to t's id that does not pass
-    the newest written row (head - 1): unwritten rows have id -1, an older lap of the slot an
+    max_episode_length), static) and finding the length of the leading run equal to t's id that
+    does not pass the newest written row (head - 1): unwritten rows have id -1, an older lap of the slot an
     older id. The head bound also keeps futures valid when an episode outlives the buffer
     (max_episode_length violated); T is then capped by J only.
     """
@@ -249,7 +249,10 @@ def sample_future(buffer: ReplayBuffer, key: jax.Array, batch_size: int, *, gamm
     ids = buffer.episode_id[(t[:, None] + j) % buffer.rows, b[:, None]]  # (batch, J)
     stored_ahead = (buffer.head - 1 - t) % buffer.rows  # rows written after t
     ok = (ids == ids[:, :1]) & (j <= stored_ahead[:, None])
-    horizon = jnp.maximum(jnp.sum(jnp.cumprod(ok.astype(jnp.int32), axis=1), axis=1), 1)
+    # the leading run's length: the first j that is not ok (argmin of a bool row), J if none
+    # (one reduction; a cumprod is a J-wide reduce_window per row)
+    run = jnp.where(jnp.all(ok, axis=1), J, jnp.argmin(ok, axis=1).astype(jnp.int32))
+    horizon = jnp.maximum(run, 1)
 
     T = horizon.astype(jnp.float32)
     if offset_distribution == "geometric":  # inverse CDF of the truncated geometric
