@@ -228,8 +228,8 @@ def sample_future(buffer: ReplayBuffer, key: jax.Array, batch_size: int, *, gamm
 
     T is found by gathering the episode ids of rows t .. t + J - 1 (J = min(max_offset,
     max_episode_length), static) and finding the length of the leading run equal to t's id that
-    does not pass the newest written row (head - 1): unwritten rows have id -1, an older lap of the slot an
-    older id. The head bound also keeps futures valid when an episode outlives the buffer
+    does not pass the newest written row (head - 1): unwritten rows have id -1, an older lap of
+    the slot an older id. The head bound also keeps futures valid when an episode outlives the buffer
     (max_episode_length violated); T is then capped by J only.
     """
     if offset_distribution not in OFFSET_DISTRIBUTIONS:

@@ -266,7 +266,8 @@ def _saved_learner_paths(step_dir: str) -> set[str] | None:
 
 def _structure_difference(step_dir: str, abstract_state) -> str | None:
     """Which train-state leaves the checkpoint has that the code has not, and the reverse,
-    e.g. "the checkpoint has learner/actor/...; this code has learner/ac/actor/..."."""
+    e.g. "only the checkpoint has learner/actor/...; only this code has learner/ac/actor/..."
+    (None where orbax's metadata is unreadable or names the same leaves)."""
     saved = _saved_learner_paths(step_dir)
     if saved is None:
         return None
@@ -618,9 +619,9 @@ class Checkpointer:
 
     def _quarantine(self, step: int, error: Exception, log) -> None:
         source = os.path.join(self.directory, str(step))
-        what = "is damaged" if isinstance(error, CheckpointDamaged) else "is unreadable"
-        why = str(error).splitlines()[0][:200] if str(error) else ""
-        why = why if isinstance(error, CheckpointDamaged) else f"{type(error).__name__}: {why}"
+        damaged = isinstance(error, CheckpointDamaged)
+        what = "is damaged" if damaged else "is unreadable"
+        why = str(error).splitlines()[0][:200] if damaged else _first_line(error)
         if self.read_only or jax.process_index() != 0:  # process 0 moves it (multi-process)
             log(f"warning: checkpoint step {step} {what} ({why}); trying the previous one")
             return
