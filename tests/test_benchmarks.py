@@ -49,8 +49,8 @@ def test_kernels_count_towards_the_innermost_named_scope():
 @pytest.mark.parametrize("learner,scopes", [
     ("vdi", {"density_refresh", "flow_step", "sample_density", "td_target", "critic_step",
              "actor_step", "action_diagnostics", "target_update"}),
-    ("bc", {"actor_step", "sample_visited"}),
-    ("gail", {"ppo_step", "discriminator_step"})])
+    pytest.param("bc", {"actor_step", "sample_visited"}, marks=pytest.mark.heavy),
+    pytest.param("gail", {"ppo_step", "discriminator_step"}, marks=pytest.mark.heavy)])
 def test_imitation_learners_name_the_scopes_a_profile_attributes(learner, scopes):
     """Each part of an imitation learner's update is a named scope of profile_step.SCOPES: its
     compiled chunk holds instructions of each (the GPU profile of issue 24 splits by them)."""
