@@ -99,27 +99,27 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=None, metavar="FILE", help="append the line to FILE")
     parser.add_argument("--along", default=None, metavar="FILE.npz",
                         help="evaluate along a demonstration file's trajectories instead")
-    parser.add_argument("--trajectories", default="0", metavar="I,J",
+    parser.add_argument("--trajectories", default=None, metavar="I,J",
                         help="with --along: which trajectories (default 0)")
-    parser.add_argument("--skip", type=int, default=0,
+    parser.add_argument("--skip", type=int, default=None,
                         help="with --along: steps left out at each trajectory's start")
     args = parser.parse_args(argv)
     try:
         if args.along is not None and args.episodes is not None:
             raise checks.RunError("--episodes with --along; accepted: one of them (--along "
                                   "evaluates the file's trajectories, not new episodes)")
-        if args.along is None and (args.trajectories != "0" or args.skip != 0):
+        if args.along is None and (args.trajectories is not None or args.skip is not None):
             raise checks.RunError("--trajectories/--skip without --along; accepted: them with "
                                   "--along FILE.npz")
         if args.along is None:
             records = [evaluate_latest(args.run_dir, args.episodes)]
         else:
             try:
-                trajectories = [int(t) for t in args.trajectories.split(",")]
+                trajectories = [int(t) for t in (args.trajectories or "0").split(",")]
             except ValueError:
                 raise checks.RunError(f"--trajectories {args.trajectories}; accepted: "
                                       f"comma-separated integers, e.g. 0,1") from None
-            records = evaluate_along(args.run_dir, args.along, trajectories, args.skip)
+            records = evaluate_along(args.run_dir, args.along, trajectories, args.skip or 0)
     except checks.RunError as e:
         print(f"evaluate_checkpoint: error: {e}", file=sys.stderr)
         return 2

@@ -271,10 +271,9 @@ def _structure_difference(step_dir: str, abstract_state) -> str | None:
     saved = _saved_learner_paths(step_dir)
     if saved is None:
         return None
-    flat = {}
-    for path, leaf in jax.tree_util.tree_flatten_with_path(_split(abstract_state)[0])[0]:
-        flat["/".join(_path_parts(path))] = leaf
-    only_saved, only_code = sorted(saved - set(flat)), sorted(set(flat) - saved)
+    code = {"/".join(_path_parts(path))
+            for path, _ in jax.tree_util.tree_flatten_with_path(_split(abstract_state)[0])[0]}
+    only_saved, only_code = sorted(saved - code), sorted(code - saved)
     if not only_saved and not only_code:
         return None
     show = lambda paths: ", ".join(paths[:3]) + (f" and {len(paths) - 3} more"
