@@ -67,6 +67,9 @@ SUITES = {"fetch": FETCH,
 
 
 def _value(text: str):
+    """A setting's value: int, float, True / False, else the text."""
+    if text in ("True", "False", "true", "false"):
+        return text.lower() == "true"
     for cast in (int, float):
         try:
             return cast(text)

@@ -26,8 +26,9 @@ def test_adapter_steps_the_vdx_env_and_reports_termination_as_done():
         assert float(b.reward) == float(s.reward) and float(b.done) == float(s.terminated)
 
 
-def _fake_run(path, env):
-    """A brax PPO run directory whose checkpoint holds freshly initialised parameters."""
+def _fake_run(path, env, env_kwargs=ENV_KWARGS):
+    """A brax PPO run directory (of HalfCheetah with `env_kwargs`) whose checkpoint holds
+    freshly initialised parameters."""
     from brax.training.acme import specs
     from brax.training.acme import running_statistics
     from brax.training.agents.ppo import checkpoint as ppo_checkpoint
@@ -42,7 +43,7 @@ def _fake_run(path, env):
     config = ppo_checkpoint.network_config(env.observation_size, env.action_size, True,
                                            ppo_networks.make_ppo_networks)
     ppo_checkpoint.save(str(path / brax_ppo.CHECKPOINTS), 4096, params, config)
-    run = dict(env_name="HalfCheetah", env_kwargs=ENV_KWARGS, seed=0, ppo=brax_ppo.PPO_SETTINGS,
+    run = dict(env_name="HalfCheetah", env_kwargs=env_kwargs, seed=0, ppo=brax_ppo.PPO_SETTINGS,
                env_steps=4096, wall_seconds=1.0, evaluations=[])
     (path / brax_ppo.RUN_FILE).write_text(json.dumps(run))
     inference = ppo_networks.make_inference_fn(network)(params[:2], deterministic=True)
@@ -62,3 +63,24 @@ def test_demos_record_takes_a_brax_ppo_run_and_the_file_round_trips(tmp_path):
     assert demos.main(["record", "--expert", str(tmp_path), "--seed-index", "1", "--episodes",
                        "1", "--out", str(tmp_path / "x.npz")]) == 2
     assert not os.path.exists(tmp_path / "x.npz")
+
+
+def test_demos_record_on_the_other_physics(tmp_path):
+    """An expert trained on MuJoCo's C physics (env setting physics="mujoco") is recorded on MJX,
+    the physics the learners train on, with `--physics mjx`: the file's env settings then name no
+    physics. Without the flag the run's own physics records. The two recordings of the same
+    deterministic policy agree over the 5 steps (obs within 1e-3), each action the policy's on
+    its own stored observation."""
+    c_kwargs = {**ENV_KWARGS, "physics": "mujoco"}
+    policy = _fake_run(tmp_path, envs.make("HalfCheetah", **c_kwargs), c_kwargs)
+    on_mjx, on_c = str(tmp_path / "mjx.npz"), str(tmp_path / "c.npz")
+    assert demos.main(["record", "--expert", str(tmp_path), "--episodes", "1", "--out", on_mjx,
+                       "--physics", "mjx"]) == 0
+    assert demos.main(["record", "--expert", str(tmp_path), "--episodes", "1", "--out",
+                       on_c]) == 0
+    mjx_demos, c_demos = demofile.load(on_mjx), demofile.load(on_c)
+    assert mjx_demos.env_kwargs == ENV_KWARGS and c_demos.env_kwargs == c_kwargs
+    np.testing.assert_allclose(mjx_demos.obs, c_demos.obs, atol=1e-3)
+    for d in (mjx_demos, c_demos):
+        np.testing.assert_allclose(d.actions[0], jax.vmap(policy)(jnp.asarray(d.obs[0])),
+                                   atol=1e-5)

@@ -294,3 +294,78 @@ def test_reset_observation_carries_the_sampled_qpos_qvel(name):
         np.testing.assert_allclose(obs[:env.nq - 2], qpos[2:], rtol=1e-6, atol=1e-7)
         np.testing.assert_allclose(obs[env.nq - 2:env.nq - 2 + velocities.size], velocities,
                                    rtol=1e-6, atol=1e-7)
+
+
+# ------------------------------------------------------------------ physics="mujoco" (C, host)
+def _c_physics_steps(name, steps, **settings):
+    """Per step t of a fixed random-action rollout on MJX: (MJX's next state, the C step taken
+    from MJX's state at t) — the one-step difference of the two physics, not a divergence."""
+    mjx_env = envs.make(name, **settings)
+    c_env = envs.make(name, physics="mujoco", **settings)
+    rng = np.random.default_rng(0)
+    actions = jnp.asarray(rng.uniform(-1, 1, (steps, mjx_env.action_size)), jnp.float32)
+    mjx_step, c_step = jax.jit(mjx_env.step), jax.jit(c_env.step)
+    state = jax.jit(mjx_env.reset)(jax.random.key(0))
+    c_reset = jax.jit(c_env.reset)(jax.random.key(0))
+    pairs = []
+    for a in actions:
+        nxt = mjx_step(state, a)
+        pairs.append((nxt, c_step(state, a), mjx_env, c_env))
+        state = nxt
+    return c_reset, jax.jit(mjx_env.reset)(jax.random.key(0)), pairs
+
+
+@pytest.mark.parametrize("name, settings", [
+    ("Hopper", {}),
+    pytest.param("Humanoid-NonExploitable", {}, marks=pytest.mark.heavy),
+    pytest.param("Humanoid", dict(include_cinert_in_observation=False,
+                                  include_cvel_in_observation=False,
+                                  include_qfrc_actuator_in_observation=False,
+                                  include_cfrc_ext_in_observation=False),
+                 marks=pytest.mark.heavy)])
+def test_c_physics_takes_the_same_step_as_mjx(name, settings):
+    """physics="mujoco" (MuJoCo's C library through jax.pure_callback, float64) from MJX's own
+    state: the same reset and, step for step over 20 random actions, the same observation and
+    reward terms. Measured (2026-12-21): obs within 3e-5, rewards within 1e-4."""
+    c_reset, mjx_reset, pairs = _c_physics_steps(name, 20, **settings)
+    np.testing.assert_allclose(c_reset.obs, mjx_reset.obs, atol=1e-6)
+    for t, (m, c, mjx_env, c_env) in enumerate(pairs):
+        np.testing.assert_allclose(c.obs, m.obs, atol=1e-3, err_msg=f"step {t}")
+        for k, v in mjx_env.metrics(m).items():
+            np.testing.assert_allclose(c_env.metrics(c)[k], v, atol=1e-3, err_msg=f"{k} step {t}")
+        assert float(c.done) == float(m.done) and float(c.terminated) == float(m.terminated)
+
+
+def test_c_physics_runs_vmapped_scanned_with_auto_reset():
+    """Under jit, vmap (2 envs) and scan with `step_with_auto_reset`: the episode limit (4
+    steps) ends each episode (done=1, terminated=0 where healthy), the reset starts a new one,
+    and a rollout is a pure function of its inputs (the same twice)."""
+    env = envs.make("HalfCheetah", physics="mujoco", episode_length=4)
+    keys = jax.random.split(jax.random.key(1), 2)
+    actions = jnp.asarray(np.random.default_rng(1).uniform(-1, 1, (9, 2, 6)), jnp.float32)
+
+    @jax.jit
+    def run(keys):
+        def body(s, a):
+            s = jax.vmap(lambda x, y: envs.step_with_auto_reset(env, x, y))(s, a)
+            return s, (s.done, s.terminated, s.step_count, s.reward)
+        return jax.lax.scan(body, jax.vmap(env.reset)(keys), actions)[1]
+
+    done, terminated, count, reward = (np.asarray(x) for x in run(keys))
+    np.testing.assert_array_equal(done[:, 0], [0, 0, 0, 1, 0, 0, 0, 1, 0])
+    assert not terminated.any() and count[3, 0] == 0 and count[4, 0] == 1
+    assert np.isfinite(reward).all() and not np.array_equal(reward[:, 0], reward[:, 1])
+    np.testing.assert_array_equal(run(keys)[3], reward)
+
+
+def test_c_physics_refuses_what_it_cannot_compute():
+    """A physics other than mjx / mujoco, and physics="mujoco" with an observation that needs
+    derived quantities (Humanoid's default cinert, cvel, ...), are one-line errors naming the
+    setting."""
+    with pytest.raises(ValueError, match="physics='gpu'; accepted: mjx, mujoco") as e:
+        envs.make("Hopper", physics="gpu")
+    assert "\n" not in str(e.value)
+    with pytest.raises(ValueError, match="physics='mujoco'.*include_\\*_in_observation") as e:
+        envs.make("Humanoid", physics="mujoco")
+    assert "\n" not in str(e.value)
+    assert envs.make("Humanoid-NonExploitable", physics="mujoco").observation_size == 60

@@ -3,7 +3,7 @@
     python -m vdx.demos record --expert RUN_DIR --episodes N --out FILE.npz [--seed S]
                                (RUN_DIR: a vdx.run workdir or a vdx.brax_ppo run)
                                [--seed-index I] [--max-steps T] [--chunk-size K]
-                               [--min-return R] [--force]
+                               [--min-return R] [--physics mjx|mujoco] [--force]
     python -m vdx.demos info FILE.npz [--trajectories] [--check-env]
     python -m vdx.demos reobserve FILE.npz --env NAME [--env-kwargs JSON] --out FILE.npz [--force]
 
@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import envs
 from vdx import brax_ppo, checks, loop, train
 from vdx import logging as log_lib
 from vdx.demofile import (DemoError, Demonstrations, check_arrays, check_derivable,
@@ -240,6 +241,10 @@ def _parser() -> argparse.ArgumentParser:
                      help="episodes per compiled call (default: all at once)")
     rec.add_argument("--min-return", type=float, default=None,
                      help="keep only episodes with at least this return (error if none)")
+    rec.add_argument("--physics", choices=("mjx", "mujoco"), default=None,
+                     help="roll out on this physics of the run's env (default: the run's; an "
+                          "expert trained with physics=mujoco is recorded on mjx, the physics "
+                          "the learners train on, with --physics mjx)")
     rec.add_argument("--force", action="store_true", help="overwrite FILE if it exists")
     reo = sub.add_parser("reobserve", help="re-derive a file's observations in another "
                                            "variant of the same physics (from qpos/qvel)")
@@ -315,7 +320,18 @@ def _record_command(args, log) -> str:
     else:
         config, env, policy_fn = load_policy(args.expert, args.seed_index)
         env_name, env_kwargs = config.env_name, dict(config.env_kwargs)
-    log(f"vdx.demos: {policy_fn.description}; env {env_name}")
+    if args.physics is not None and env_kwargs.get("physics", "mjx") != args.physics:
+        env_kwargs = {**env_kwargs, "physics": args.physics}
+        if args.physics == "mjx":
+            del env_kwargs["physics"]
+        try:
+            env = envs.make(env_name, **env_kwargs)
+        except ValueError as e:
+            raise DemoError(f"--physics {args.physics}: {first_line(e)}") from None
+        except TypeError:
+            raise DemoError(f"--physics {args.physics}: env {env_name} has no physics setting; "
+                            f"accepted: a run of a MuJoCo locomotion env") from None
+    log(f"vdx.demos: {policy_fn.description}; env {env_name} {env_kwargs or ''}")
     steps = args.max_steps or env.episode_length
     log(f"vdx.demos: recording {args.episodes} episodes of up to {steps} steps "
         f"(compiling first)")

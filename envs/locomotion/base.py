@@ -29,6 +29,14 @@ Departures (measured in tests/test_locomotion.py and docs/design.md, "Locomotion
   unless `integrator="euler"` is asked (4x cheaper, a real change of dynamics; see the doc).
 - float32 (MJX) instead of float64.
 
+`physics="mujoco"` swaps the physics for MuJoCo's C library on the host (`mj_step` x frame_skip
+and `mj_rnePostConstraint`, float64, the same model and solver settings), called env by env
+through `jax.pure_callback`, so the env stays a pure jittable, vmappable function and every
+trainer takes it unchanged. It is for machines without an accelerator, where MJX is slow (see
+docs/design.md, "Locomotion envs"), and takes observations of qpos, qvel and the previous action
+only (no derived quantities). Its step from MJX's state is MJX's step to 1e-4
+(tests/test_locomotion.py).
+
 Extra hooks: `physics(state) -> (qpos, qvel)`, `observe(qpos, qvel, previous_action) -> obs`,
 `nq`, `nv`, `metrics(state) -> dict` (the reward terms of the last step; they live in
 `state.data.metrics` because `envs.core.State` has no metrics field).
@@ -52,6 +60,7 @@ ASSETS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))
 
 _INTEGRATORS = {"rk4": mujoco.mjtIntegrator.mjINT_RK4, "euler": mujoco.mjtIntegrator.mjINT_EULER}
 _CONTACTS = ("all", "floor")
+_PHYSICS = ("mjx", "mujoco")
 
 
 @struct.dataclass
@@ -97,7 +106,7 @@ class LocomotionEnv(Env):
     def __init__(self, *, previous_action: bool = False, episode_length: int = 1000,
                  reset_noise_scale: float | None = None, integrator: str | None = None,
                  solver_iterations: int | None = None, ls_iterations: int | None = None,
-                 contacts: str = "all", **task_settings):
+                 contacts: str = "all", physics: str = "mjx", **task_settings):
         """Settings (defaults are gymnasium's unless said otherwise):
 
         previous_action: append the previously executed action (zeros after a reset) to the
@@ -110,6 +119,10 @@ class LocomotionEnv(Env):
             Humanoid PGS 50).
         contacts: "all" (the model's collision pairs) or "floor" (only geom-floor contacts; drops
             Hopper's and Humanoid's self-collisions, which the other models do not have).
+        physics: "mjx" (the JAX physics, on any device) or "mujoco" (MuJoCo's C library on the
+            host, through `jax.pure_callback`: the same model and solver settings in float64,
+            for training on a machine without an accelerator, where MJX is tens of times
+            slower; observations of qpos, qvel and the previous action only).
         **task_settings: the task's `defaults` (reward weights, healthy ranges, observation
             switches, `terminate_when_unhealthy`, ...).
         """
@@ -118,7 +131,7 @@ class LocomotionEnv(Env):
             raise ValueError(f"{type(self).__name__}: unknown setting {unknown[0]!r}; accepted: "
                              + ", ".join(["previous_action", "episode_length", "reset_noise_scale",
                                           "integrator", "solver_iterations", "ls_iterations",
-                                          "contacts", *sorted(self.defaults)]))
+                                          "contacts", "physics", *sorted(self.defaults)]))
         self.settings = {**self.defaults, **task_settings}
         self.previous_action = bool(previous_action)
         self.episode_length = int(episode_length)
@@ -131,6 +144,9 @@ class LocomotionEnv(Env):
         if contacts not in _CONTACTS:
             raise ValueError(f"contacts={contacts!r}; accepted: {', '.join(_CONTACTS)}")
         self.contacts = contacts
+        if physics not in _PHYSICS:
+            raise ValueError(f"physics={physics!r}; accepted: {', '.join(_PHYSICS)}")
+        self.physics_backend = physics
         it, ls = self.default_solver
         self.solver_iterations = int(it if solver_iterations is None else solver_iterations)
         self.ls_iterations = int(ls if ls_iterations is None else ls_iterations)
@@ -138,6 +154,11 @@ class LocomotionEnv(Env):
             raise ValueError(f"solver_iterations={self.solver_iterations} and ls_iterations="
                              f"{self.ls_iterations} must be >= 1")
         self._check_settings()
+        if physics == "mujoco" and self.needs_forward:
+            raise ValueError(f"physics='mujoco': {type(self).__name__}'s observation with these "
+                             "settings needs a forward pass (cinert, cvel, qfrc_actuator or "
+                             "cfrc_ext); accepted: physics='mjx', or every "
+                             "include_*_in_observation setting False")
 
         mj_model = mujoco.MjModel.from_xml_path(os.path.join(ASSETS, self.xml))
         if self.total_mass is not None:  # the deprecated compiler settotalmass, after loading
@@ -247,7 +268,10 @@ class LocomotionEnv(Env):
         """The episode start at (qpos, qvel): controls zero, kinematics evaluated (gymnasium's
         `set_state`), previous action zeros, metrics zeros."""
         zeros = jnp.zeros(self.action_size, jnp.float32)
-        d = self._forwarded(qpos, qvel, zeros)
+        if self.physics_backend == "mujoco":
+            d = self._mujoco_kinematics(qpos, qvel)
+        else:
+            d = self._forwarded(qpos, qvel, zeros)
         # (qpos, qvel) as given, in the observation and the state: mjx.forward returns qpos with
         # its quaternions normalised, gymnasium keeps (and observes) them as set; both normalise
         # them in the first step
@@ -262,8 +286,12 @@ class LocomotionEnv(Env):
     def step(self, state: State, action: jax.Array) -> State:
         action = _f32(action)
         before = state.data.physics
-        d = before.replace(ctrl=action)
-        d = jax.lax.fori_loop(0, self.frame_skip, lambda _, x: mjx.step(self.mjx_model, x), d)
+        if self.physics_backend == "mujoco":
+            d = self._mujoco_step(before, action)
+        else:
+            d = before.replace(ctrl=action)
+            d = jax.lax.fori_loop(0, self.frame_skip, lambda _, x: mjx.step(self.mjx_model, x),
+                                  d)
         healthy = self._healthy(d.qpos, d.qvel)
         terms = self._terms(before, d, action, healthy)
         reward = sum(terms[k] for k in self.reward_names)
@@ -276,6 +304,73 @@ class LocomotionEnv(Env):
         data = LocomotionData(physics=d, previous_action=action, metrics=metrics)
         return make_state(data, obs, state.achieved_goal, state.desired_goal, state.key,
                           reward=reward, done=done, terminated=terminated, step_count=step_count)
+
+    # ------------------------------------------------------------- physics="mujoco" (C, host)
+    def _stale_cfrc_ext(self, data: mjx.Data) -> jax.Array:
+        """gymnasium's `cfrc_ext` for the contact cost: `mj_rnePostConstraint` on the Data the
+        last `mj_step` left (the C path computes it on the host, `_mujoco_step`)."""
+        if self.physics_backend == "mujoco":
+            return _field(data, "cfrc_ext")
+        return _field(mjx.rne_postconstraint(self.mjx_model, data), "cfrc_ext")
+
+    def _host_step(self, qpos, qvel, warmstart, ctrl):
+        """`frame_skip` mj_step calls and mj_rnePostConstraint per env, on batched numpy
+        arrays (any leading shape): (qpos, qvel, qacc_warmstart, xpos, xipos, cfrc_ext)."""
+        m = self.mj_model
+        d = mujoco.MjData(m)  # per call: callbacks run on XLA's threads
+        lead = qpos.shape[:-1]
+        n = int(np.prod(lead, dtype=np.int64))
+        flat = [np.asarray(x, np.float64).reshape(n, -1) for x in (qpos, qvel, warmstart, ctrl)]
+        out = [np.empty((n, *shape), np.float32) for shape in self._host_shapes()]
+        for i in range(n):
+            d.qpos[:], d.qvel[:], d.qacc_warmstart[:], d.ctrl[:] = (x[i] for x in flat)
+            mujoco.mj_step(m, d, nstep=self.frame_skip)
+            mujoco.mj_rnePostConstraint(m, d)
+            for o, v in zip(out, (d.qpos, d.qvel, d.qacc_warmstart, d.xpos, d.xipos,
+                                  d.cfrc_ext)):
+                o[i] = v
+        return tuple(o.reshape(*lead, *o.shape[1:]) for o in out)
+
+    def _host_shapes(self) -> tuple[tuple[int, ...], ...]:
+        nb = self.mj_model.nbody
+        return (self.nq,), (self.nv,), (self.nv,), (nb, 3), (nb, 3), (nb, 6)
+
+    def _host_kinematics(self, qpos, qvel):
+        """mj_kinematics per env (body positions for the first step's velocity): (xpos, xipos)."""
+        m = self.mj_model
+        d = mujoco.MjData(m)  # per call: callbacks run on XLA's threads
+        lead = qpos.shape[:-1]
+        n = int(np.prod(lead, dtype=np.int64))
+        q = np.asarray(qpos, np.float64).reshape(n, -1)
+        nb = m.nbody
+        xpos, xipos = np.empty((n, nb, 3), np.float32), np.empty((n, nb, 3), np.float32)
+        for i in range(n):
+            d.qpos[:] = q[i]
+            mujoco.mj_kinematics(m, d)
+            xpos[i], xipos[i] = d.xpos, d.xipos
+        return xpos.reshape(*lead, nb, 3), xipos.reshape(*lead, nb, 3)
+
+    def _with_host_fields(self, qpos, qvel, warmstart, xpos, xipos, cfrc_ext) -> mjx.Data:
+        """An mjx.Data holding the fields the rewards, the healthy check and the observation read
+        (qpos, qvel, the warm start, xpos, xipos, cfrc_ext); the others stay at make_data's."""
+        d = self._data0
+        return d.replace(qpos=qpos, qvel=qvel, qacc_warmstart=warmstart, xpos=xpos, xipos=xipos,
+                         _impl=d._impl.replace(cfrc_ext=cfrc_ext))
+
+    def _mujoco_step(self, before: mjx.Data, action: jax.Array) -> mjx.Data:
+        shapes = tuple(jax.ShapeDtypeStruct(s, jnp.float32) for s in self._host_shapes())
+        fields = jax.pure_callback(self._host_step, shapes, before.qpos, before.qvel,
+                                   before.qacc_warmstart, action, vmap_method="broadcast_all")
+        return self._with_host_fields(*fields)
+
+    def _mujoco_kinematics(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
+        nb = self.mj_model.nbody
+        shapes = (jax.ShapeDtypeStruct((nb, 3), jnp.float32),) * 2
+        xpos, xipos = jax.pure_callback(self._host_kinematics, shapes, _f32(qpos), _f32(qvel),
+                                        vmap_method="broadcast_all")
+        d = self._data0
+        return self._with_host_fields(_f32(qpos), _f32(qvel), jnp.zeros_like(d.qacc_warmstart),
+                                      xpos, xipos, jnp.zeros_like(_field(d, "cfrc_ext")))
 
     # ---------------------------------------------------------------------------------- render
     camera: dict = {"distance": 4.0}  # gymnasium's DEFAULT_CAMERA_CONFIG (tracking omitted)
@@ -439,11 +534,10 @@ class Ant(LocomotionEnv):
     def _terms(self, before, after, action, healthy):
         s = self.settings
         v = (self._xy(after) - self._xy(before)) / self.dt
-        contact = mjx.rne_postconstraint(self.mjx_model, after)  # gymnasium's stale cfrc_ext
+        contact_forces = jnp.clip(self._stale_cfrc_ext(after), *s["contact_force_range"])
         return dict(reward_forward=s["forward_reward_weight"] * v[0],
                     reward_ctrl=-s["ctrl_cost_weight"] * jnp.sum(action ** 2),
-                    reward_contact=-s["contact_cost_weight"]
-                    * jnp.sum(self._contact_forces(contact) ** 2),
+                    reward_contact=-s["contact_cost_weight"] * jnp.sum(contact_forces ** 2),
                     reward_survive=s["healthy_reward"] * healthy,
                     x_position=after.qpos[0], y_position=after.qpos[1],
                     x_velocity=v[0], y_velocity=v[1])
@@ -515,8 +609,7 @@ class Humanoid(LocomotionEnv):
     def _terms(self, before, after, action, healthy):
         s = self.settings
         v = (self._xy(after) - self._xy(before)) / self.dt
-        contact = mjx.rne_postconstraint(self.mjx_model, after)  # gymnasium's stale cfrc_ext
-        contact_forces = _field(contact, "cfrc_ext")
+        contact_forces = self._stale_cfrc_ext(after)
         contact_cost = jnp.clip(s["contact_cost_weight"] * jnp.sum(contact_forces ** 2),
                                 *s["contact_cost_range"])
         survive = jnp.ones((), jnp.float32) if s["survive_reward_always"] else healthy
