@@ -631,10 +631,11 @@ def test_load_policy_and_record_cli(pointmass_run, tmp_path, capsys):
         D.load_policy(run_dir, seed_index=1)
     assert "--seed-index=1" in one_line_error(excinfo)
     other = str(tmp_path / "c.npz")
-    assert D.main(argv[:5] + ["--out", other, "--physics", "mujoco"]) == 2  # no physics setting
-    err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert "--physics mujoco: env PointMass has no physics setting" in err
-    assert not os.path.exists(other)
+    for physics in ("mujoco", "mjx"):  # PointMass has no physics setting
+        assert D.main(argv[:5] + ["--out", other, "--physics", physics]) == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert f"--physics {physics}: env PointMass has no physics setting" in err
+        assert not os.path.exists(other)
 
 
 def test_evaluate_checkpoint_repeats_the_evaluation_of_the_saved_state(pointmass_run, tmp_path,

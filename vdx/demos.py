@@ -320,17 +320,18 @@ def _record_command(args, log) -> str:
     else:
         config, env, policy_fn = load_policy(args.expert, args.seed_index)
         env_name, env_kwargs = config.env_name, dict(config.env_kwargs)
-    if args.physics is not None and env_kwargs.get("physics", "mjx") != args.physics:
-        env_kwargs = {**env_kwargs, "physics": args.physics}
-        if args.physics == "mjx":
-            del env_kwargs["physics"]
-        try:
-            env = envs.make(env_name, **env_kwargs)
-        except ValueError as e:
-            raise DemoError(f"--physics {args.physics}: {first_line(e)}") from None
-        except TypeError:
+    if args.physics is not None:
+        if not hasattr(env, "physics_backend"):
             raise DemoError(f"--physics {args.physics}: env {env_name} has no physics setting; "
-                            f"accepted: a run of a MuJoCo locomotion env") from None
+                            f"accepted: a run of a MuJoCo locomotion env")
+        if env.physics_backend != args.physics:
+            env_kwargs = {k: v for k, v in env_kwargs.items() if k != "physics"}
+            if args.physics != "mjx":  # (mjx is the default: the file names no physics then)
+                env_kwargs["physics"] = args.physics
+            try:
+                env = envs.make(env_name, **env_kwargs)
+            except ValueError as e:
+                raise DemoError(f"--physics {args.physics}: {first_line(e)}") from None
     log(f"vdx.demos: {policy_fn.description}; env {env_name} {env_kwargs or ''}")
     steps = args.max_steps or env.episode_length
     log(f"vdx.demos: recording {args.episodes} episodes of up to {steps} steps "
