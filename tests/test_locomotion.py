@@ -298,8 +298,9 @@ def test_reset_observation_carries_the_sampled_qpos_qvel(name):
 
 # ------------------------------------------------------------------ physics="mujoco" (C, host)
 def _c_physics_steps(name, steps, **settings):
-    """Per step t of a fixed random-action rollout on MJX: (MJX's next state, the C step taken
-    from MJX's state at t) — the one-step difference of the two physics, not a divergence."""
+    """The two envs, their resets, and per step t of a fixed random-action rollout on MJX: (MJX's
+    next state, the C step taken from MJX's state at t) — the one-step difference of the two
+    physics, not a divergence."""
     mjx_env = envs.make(name, **settings)
     c_env = envs.make(name, physics="mujoco", **settings)
     rng = np.random.default_rng(0)
@@ -310,9 +311,9 @@ def _c_physics_steps(name, steps, **settings):
     pairs = []
     for a in actions:
         nxt = mjx_step(state, a)
-        pairs.append((nxt, c_step(state, a), mjx_env, c_env))
+        pairs.append((nxt, c_step(state, a)))
         state = nxt
-    return c_reset, jax.jit(mjx_env.reset)(jax.random.key(0)), pairs
+    return mjx_env, c_env, c_reset, jax.jit(mjx_env.reset)(jax.random.key(0)), pairs
 
 
 @pytest.mark.parametrize("name, settings", [
@@ -327,9 +328,9 @@ def test_c_physics_takes_the_same_step_as_mjx(name, settings):
     """physics="mujoco" (MuJoCo's C library through jax.pure_callback, float64) from MJX's own
     state: the same reset and, step for step over 20 random actions, the same observation and
     reward terms. Measured (2026-12-21): obs within 3e-5, rewards within 1e-4."""
-    c_reset, mjx_reset, pairs = _c_physics_steps(name, 20, **settings)
+    mjx_env, c_env, c_reset, mjx_reset, pairs = _c_physics_steps(name, 20, **settings)
     np.testing.assert_allclose(c_reset.obs, mjx_reset.obs, atol=1e-6)
-    for t, (m, c, mjx_env, c_env) in enumerate(pairs):
+    for t, (m, c) in enumerate(pairs):
         np.testing.assert_allclose(c.obs, m.obs, atol=1e-3, err_msg=f"step {t}")
         for k, v in mjx_env.metrics(m).items():
             np.testing.assert_allclose(c_env.metrics(c)[k], v, atol=1e-3, err_msg=f"{k} step {t}")

@@ -335,7 +335,7 @@ class LocomotionEnv(Env):
         nb = self.mj_model.nbody
         return (self.nq,), (self.nv,), (self.nv,), (nb, 3), (nb, 3), (nb, 6)
 
-    def _host_kinematics(self, qpos, qvel):
+    def _host_kinematics(self, qpos):
         """mj_kinematics per env (body positions for the first step's velocity): (xpos, xipos)."""
         m = self.mj_model
         d = mujoco.MjData(m)  # per call: callbacks run on XLA's threads
@@ -366,7 +366,7 @@ class LocomotionEnv(Env):
     def _mujoco_kinematics(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
         nb = self.mj_model.nbody
         shapes = (jax.ShapeDtypeStruct((nb, 3), jnp.float32),) * 2
-        xpos, xipos = jax.pure_callback(self._host_kinematics, shapes, _f32(qpos), _f32(qvel),
+        xpos, xipos = jax.pure_callback(self._host_kinematics, shapes, _f32(qpos),
                                         vmap_method="broadcast_all")
         d = self._data0
         return self._with_host_fields(_f32(qpos), _f32(qvel), jnp.zeros_like(d.qacc_warmstart),
