@@ -26,6 +26,7 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 
@@ -94,6 +95,13 @@ class Env(abc.ABC):
         raise NotImplementedError
 
     @property
+    def action_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high), each (action_size,) float32: the actions `step` accepts (gymnasium's
+        action space). Default [-1, 1]; the locomotion envs give their actuators' ctrlrange."""
+        ones = np.ones(self.action_size, np.float32)
+        return -ones, ones
+
+    @property
     def observation_size(self) -> int:
         return self._shapes().obs.shape[-1]
 
@@ -119,6 +127,16 @@ class Env(abc.ABC):
     def render(self, state: State) -> Any:
         """An RGB frame (H, W, 3) uint8 of one (unbatched) state; optional per env."""
         raise NotImplementedError(f"{type(self).__name__} cannot render")
+
+
+def scale_action(env: Env, action: jax.Array) -> jax.Array:
+    """The action `env.step` is given for a learner's `action` in [-1, 1]^action_size (clipped
+    there first), mapped affinely onto `env.action_range`: (high + low) / 2 + (high - low) / 2 *
+    a, as gymnasium's RescaleAction does and Fujimoto et al.'s TD3 (max_action * tanh). It is
+    exactly the identity on envs whose range is [-1, 1]; Humanoid's is [-0.4, 0.4]."""
+    low, high = env.action_range
+    center, half = (high + low) / 2, (high - low) / 2  # numpy: exact 0 and 1 for [-1, 1]
+    return jnp.asarray(center + half * jnp.clip(action, -1.0, 1.0), jnp.float32)
 
 
 def step_with_auto_reset(env: Env, state: State, action: jax.Array) -> State:

@@ -26,6 +26,20 @@ def test_adapter_steps_the_vdx_env_and_reports_termination_as_done():
         assert float(b.reward) == float(s.reward) and float(b.done) == float(s.terminated)
 
 
+def test_adapter_gives_the_env_ppo_actions_on_its_action_range():
+    """PPO acts in [-1, 1]; Humanoid's actuators take [-0.4, 0.4] (gymnasium's action space):
+    the adapter steps the env with `envs.scale_action` of PPO's action, as the trainer does."""
+    env = envs.make("Humanoid-NonExploitable", physics="mujoco", previous_action=True,
+                    **ENV_KWARGS)
+    benv = brax_ppo.brax_env(env)
+    key, action = jax.random.key(3), jnp.linspace(-1.0, 1.0, env.action_size)
+    s, b = env.reset(key), benv.reset(key)
+    s, b = env.step(s, 0.4 * action), benv.step(b, action)
+    np.testing.assert_allclose(b.obs, s.obs, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(b.pipeline_state.data.previous_action, 0.4 * action, atol=1e-6)
+    assert abs(float(b.reward) - float(s.reward)) < 1e-4
+
+
 def _fake_run(path, env, env_kwargs=ENV_KWARGS):
     """A brax PPO run directory (of HalfCheetah with `env_kwargs`) whose checkpoint holds
     freshly initialised parameters."""

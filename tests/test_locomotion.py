@@ -221,6 +221,30 @@ def test_observation_sizes():
     assert envs.make("HalfCheetah-NonExploitable", previous_action=True).observation_size == 22
 
 
+def test_action_ranges_and_scaling_onto_them():
+    """`action_range` is the actuators' ctrlrange, gymnasium's action space: Humanoid's
+    [-0.4, 0.4], the others' [-1, 1]. `envs.scale_action` maps a learner's [-1, 1] onto it
+    (clipped first); the TD3 experts scale, the imitation presets pass actions as is (their
+    demonstrations hold the env's own actions). No compile."""
+    from vdx import presets
+    humanoid = envs.make("Humanoid")
+    low, high = humanoid.action_range
+    np.testing.assert_array_equal(low, np.full(17, -0.4, np.float32))
+    np.testing.assert_array_equal(high, np.full(17, 0.4, np.float32))
+    a = jnp.linspace(-2.0, 2.0, 17)
+    np.testing.assert_allclose(envs.scale_action(humanoid, a), 0.4 * np.clip(a, -1, 1),
+                               rtol=1e-6, atol=1e-7)
+    for name in ("HalfCheetah", "Hopper", "Walker2d", "Ant", "HalfCheetah-NonExploitable"):
+        env = envs.make(name)
+        low, high = env.action_range
+        assert (low == -1).all() and (high == 1).all(), name
+        a = jnp.linspace(-1.0, 1.0, env.action_size)
+        np.testing.assert_array_equal(envs.scale_action(env, a), a)
+    assert presets.locomotion_expert("Humanoid").scale_actions
+    for make in (presets.locomotion_vdi, presets.locomotion_bc, presets.locomotion_gail):
+        assert not make("humanoid").scale_actions
+
+
 def _check_fall_penalty():
     """Humanoid-NonExploitable never terminates and pays -5 on exactly the steps with qpos[2]
     outside (1, 2), on an alive bonus of 5 paid every step."""

@@ -1,9 +1,11 @@
 """The scanned train_step: seeds vmapped independently, one compile, divergence freeze, counters."""
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from envs.pointmass import PointMass
 from vdx import config as vconfig
 from vdx import presets, train
 
@@ -150,3 +152,52 @@ def test_unclipped_behaviour_action_is_stored_while_the_env_gets_it_clipped():
     assert np.abs(unclipped.action).max() > 1.5  # sigma 2: most components are beyond the range
     np.testing.assert_array_equal(np.clip(unclipped.action, -1.0, 1.0), clipped.action)
     np.testing.assert_array_equal(unclipped.next_obs, clipped.next_obs)
+
+
+class _NarrowPointMass(PointMass):
+    """A point mass whose action space is [-0.25, 0.25]^2 and whose reward is the largest
+    |action| component the env was given (what the trainer hands it, made visible)."""
+
+    @property
+    def action_range(self):
+        return -0.25 * np.ones(2, np.float32), 0.25 * np.ones(2, np.float32)
+
+    def step(self, state, action):
+        return super().step(state, action).replace(reward=jnp.max(jnp.abs(action)))
+
+
+@pytest.mark.parametrize("scale_actions", [True, False])
+def test_the_env_gets_the_learners_actions_on_its_own_action_range(scale_actions):
+    """scale_actions (Fujimoto's max_action * tanh, gymnasium's RescaleAction): the env is given
+    the learner's [-1, 1] action mapped onto its range, in training, evaluation and the recorded
+    policy, while the replay keeps the learner's own action; False passes it as is."""
+    c = small_config("td3")
+    c.min_replay_size = 10_000  # acting only
+    c.random_action_steps = 10_000  # uniform in [-1, 1]: |a| > 0.25 in most steps
+    c.scale_actions = scale_actions
+    trainer = train.make_train(c, _NarrowPointMass(goals=False))
+    state = trainer.init(jax.random.key(3))
+    state, metrics = trainer.train_chunk(state, 20)
+    given = np.asarray(metrics["train_reward"])  # per step, mean over envs: max |action| given
+    stored = np.abs(np.asarray(state.buffer.data.action[:int(state.buffer.rows_filled)]))
+    assert stored.max() > 0.9  # the learner's actions, unscaled
+    if scale_actions:
+        assert given.max() <= 0.25 + 1e-6 and given.mean() > 0.1
+    else:
+        assert given.mean() > 0.5  # uniform in [-1, 1]^2: E max |a_i| = 2/3
+    ret = trainer.evaluate(state, jax.random.key(0))["eval_return"]  # sum over 50 steps
+    policy = train.seed_policy(trainer, jax.tree.map(lambda x: x[None], state))
+    action = policy(state.env_state.obs, state.env_state.desired_goal)
+    expected = trainer.act(state, state.env_state.obs, state.env_state.desired_goal)
+    np.testing.assert_allclose(action, 0.25 * expected if scale_actions else expected,
+                               rtol=1e-6)
+    assert float(ret) <= (0.25 + 1e-6) * 50 or not scale_actions
+
+
+def test_imitation_learners_refuse_scaled_actions_on_a_narrow_action_range():
+    """Their demonstrations hold the env's own actions (Humanoid's in [-0.4, 0.4]): scaling the
+    learner's actions would compare two spaces. A one-line error before anything compiles."""
+    c = vconfig.smoke(presets.pointmass_imitation("bc"))
+    with pytest.raises(vconfig.ConfigError, match=r"config.scale_actions=True is invalid: "
+                                                  r"accepted: False for learner bc"):
+        train.make_train(c, _NarrowPointMass(goals=False))

@@ -8,8 +8,11 @@ thousands of parallel episodes learn faster than TD3 (issue 22: the Humanoid exp
 `BraxEnv` adapts one goal-free vdx env (`envs.make`) to brax's `Env` interface: the vdx
 `State` is brax's `pipeline_state`, brax's `done` is vdx's `terminated` (brax's EpisodeWrapper
 applies the time limit, so truncation bootstraps) and brax's AutoResetWrapper restores each
-env's first state on a reset (brax's convention, not vdx's fresh reset). Nothing of the env's
-dynamics, observation or reward changes: the recorded demonstrations are the env's own.
+env's first state on a reset (brax's convention, not vdx's fresh reset). PPO's actions in
+[-1, 1] are mapped onto the env's action range (`envs.scale_action`, as the trainer's
+`scale_actions`; Humanoid's is [-0.4, 0.4]) in training, evaluation and `load_policy`. Nothing of
+the env's dynamics, observation or reward changes: the recorded demonstrations are the env's
+own, with the actions the env was given.
 
 A run directory holds `brax_ppo.json` (env, settings, PPO hyper-parameters, env steps done,
 wall-clock, evaluation returns) and `checkpoints/<env steps>/` (brax's own orbax checkpoint of
@@ -75,7 +78,7 @@ def brax_env(env: envs.Env):
             return brax_base.State(pipeline_state=s, obs=s.obs, reward=zero, done=zero)
 
         def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
-            s = env.step(state.pipeline_state, action)
+            s = env.step(state.pipeline_state, envs.scale_action(env, action))
             return state.replace(pipeline_state=s, obs=s.obs, reward=s.reward, done=s.terminated)
 
         @property
@@ -202,7 +205,7 @@ def load_policy(path: str):
 
     def policy_fn(obs, desired_goal):
         del desired_goal
-        return inference(obs, key)[0]
+        return envs.scale_action(env, inference(obs, key)[0])
 
     policy_fn.description = (f"brax PPO run {os.path.abspath(path)} (env steps "
                              f"{os.path.basename(ckpt).lstrip('0') or 0})")

@@ -76,9 +76,14 @@ def base_config() -> ml_collections.ConfigDict:
     c.exploration_noise = 0.1  # Gaussian sigma of the behaviour policy (exp(-2.3))
     c.explore_with_target_policy = True  # the authors' behaviour policy is mu' + noise
     c.random_action_steps = 0  # uniformly random actions for the first steps of each env
-    # The env is always given the behaviour action clipped to [-1, 1]; the replay stores it
-    # clipped (False) or as drawn, policy + noise (True: the authors' asynchronous_replay_agent.py,
-    # where MuJoCo clamps ctrl), so the critic also sees actions beyond the range, worth the same.
+    # Learners act in [-1, 1]^A. The env is given the behaviour action clipped to [-1, 1], then
+    # mapped affinely onto the env's action range (envs.scale_action: Fujimoto et al.'s TD3
+    # max_action * tanh, gymnasium's RescaleAction; the identity where the range is [-1, 1], all
+    # envs but Humanoid's [-0.4, 0.4]) when scale_actions, else as is (the authors' VDI, whose
+    # demonstrations hold the env's own actions). The replay stores the action clipped (False)
+    # or as drawn, policy + noise (True: the authors' asynchronous_replay_agent.py, where MuJoCo
+    # clamps ctrl), so the critic also sees actions beyond the range, worth the same.
+    c.scale_actions = True
     c.store_unclipped_action = False
 
     # TD3
@@ -300,6 +305,9 @@ def _validate_runner(c: ml_collections.ConfigDict) -> None:
     if c.activation not in ACTIVATIONS:
         fail("activation", c.activation,
              f"accepted: {', '.join(ACTIVATIONS)}{nearest(str(c.activation), ACTIVATIONS)}")
+    for field in ("scale_actions", "store_unclipped_action"):
+        if not isinstance(c[field], bool):
+            fail(field, c[field], "accepted: True or False")
     if c.min_replay_size > c.replay_size:
         fail("min_replay_size", c.min_replay_size,
              f"accepted: at most replay_size={c.replay_size} (training starts once the buffer "

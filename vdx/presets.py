@@ -153,6 +153,7 @@ def locomotion_vdi(task: str) -> ml_collections.ConfigDict:
     c.critic_lr = t["critic_lr"]
     c.tau = 0.005
     c.target_noise = 0.0
+    c.scale_actions = False  # tanh output passed as is, as the demonstrations' actions (spec 1)
     c.exploration_noise = t["exploration_noise"]
     c.explore_with_target_policy = True
     c.actor_burnin = t["actor_burnin"]

@@ -34,6 +34,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import ml_collections
+import numpy as np
 from flax import struct
 
 import envs
@@ -143,10 +144,11 @@ def init_seeds(trainer: "Trainer") -> TrainState:
 
 def seed_policy(trainer: "Trainer", state: TrainState, seed_index: int = 0):
     """`policy(obs, goal) -> action`: the deterministic policy of seed `seed_index` of a
-    seed-stacked state (only `state.learner` is read, so a state restored without its replay
+    seed-stacked state, as the env is given it (`Trainer.env_action`) (only `state.learner` is read, so a state restored without its replay
     buffer serves)."""
     learner_state = jax.tree.map(lambda x: x[seed_index], state.learner)
-    return lambda obs, goal: trainer.learner.act(learner_state, obs, goal, False)
+    return lambda obs, goal: trainer.env_action(
+        trainer.learner.act(learner_state, obs, goal, False))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,12 +199,26 @@ class Trainer:
 
     # ---------------------------------------------------------------- acting
     def act(self, state: TrainState, obs: jax.Array, goal: jax.Array) -> jax.Array:
-        """The deterministic (evaluation) policy of one seed's state; `obs` and `goal` may carry
-        leading batch axes."""
+        """The deterministic (evaluation) policy of one seed's state, in the learners' action
+        space [-1, 1]^A; `obs` and `goal` may carry leading batch axes."""
         return self.learner.act(state.learner, obs, goal, False)
 
+    def env_action(self, action: jax.Array) -> jax.Array:
+        """What the env is given for a learner's `action`: clipped to [-1, 1], then mapped onto
+        the env's action range (`envs.scale_action`; Humanoid's is [-0.4, 0.4]) when
+        `config.scale_actions`, else as is (the authors' VDI: MuJoCo clamps ctrl, the control
+        cost is charged on the action given). The replay stores the learner's action."""
+        if self.config.scale_actions:
+            return envs.scale_action(self.env, action)
+        return jnp.clip(action, -1.0, 1.0)
+
+    def env_policy(self, state: TrainState, obs: jax.Array, goal: jax.Array) -> jax.Array:
+        """`act`, as the env is given it (`env_action`): what evaluation and recording run."""
+        return self.env_action(self.act(state, obs, goal))
+
     def _behaviour(self, state: TrainState, env_state: envs.State, key: jax.Array):
-        """(action, extras), before clipping to [-1, 1]: the learner's own behaviour policy where
+        """(action, extras), before clipping to [-1, 1] (and `env_action`): the learner's own
+        behaviour policy where
         it has one (`Learner.behaviour`), else `_behaviour_action` (no extras)."""
         if self.learner.behaviour is not None:
             return self.learner.behaviour(state.learner, env_state.obs, env_state.desired_goal, key)
@@ -233,9 +249,9 @@ class Trainer:
             key, action_key = jax.random.split(key)
             with jax.named_scope("act"):
                 noisy_action, extras = self._behaviour(state, env_state, action_key)
-                action = jnp.clip(noisy_action, -1.0, 1.0)  # what the env is given
+                action = jnp.clip(noisy_action, -1.0, 1.0)
             with jax.named_scope("env_step"):
-                nxt = step(env_state, action)
+                nxt = step(env_state, self.env_action(action))
             stored_action = noisy_action if self.config.store_unclipped_action else action
             transition = Transition(obs=env_state.obs, desired_goal=env_state.desired_goal,
                                     action=stored_action, reward=nxt.reward,
@@ -359,28 +375,30 @@ class Trainer:
         self.trace_counts["evaluate"] = self.trace_counts.get("evaluate", 0) + 1
         env, c = self.env, self.config
         env_state = jax.vmap(env.reset)(jax.random.split(key, c.eval_episodes))
-        policy = functools.partial(self.act, state)
+        policy = functools.partial(self.env_policy, state)
         learner_metrics = self.learner.evaluate  # optional: it sees the visited observations
         env_metrics = getattr(env, "metrics", None)  # optional per-step env terms (locomotion)
         env_metrics = env_metrics if callable(env_metrics) and learner_metrics else None
 
         def one_step(carry, _):
-            env_state, alive, ret, reached = carry
+            env_state, alive, ret, reached, length = carry
             action = policy(env_state.obs, env_state.desired_goal)
             nxt = jax.vmap(env.step)(env_state, action)
             ret = ret + alive * nxt.reward
+            length = length + alive
             reached = jnp.maximum(reached, alive * nxt.success)
             visited = None
             if learner_metrics is not None:
                 visited = (nxt.obs, alive,
                            jax.vmap(env_metrics)(nxt) if env_metrics is not None else {})
             alive = alive * (1.0 - nxt.done)
-            return (nxt, alive, ret, reached), visited
+            return (nxt, alive, ret, reached, length), visited
 
         ones = jnp.ones((c.eval_episodes,), jnp.float32)
-        (final, _, ret, reached), visited = jax.lax.scan(
-            one_step, (env_state, ones, 0.0 * ones, 0.0 * ones), None, length=env.episode_length)
-        metrics = {"eval_return": jnp.mean(ret)}
+        (final, _, ret, reached, length), visited = jax.lax.scan(
+            one_step, (env_state, ones, 0.0 * ones, 0.0 * ones, 0.0 * ones), None,
+            length=env.episode_length)
+        metrics = {"eval_return": jnp.mean(ret), "eval_length": jnp.mean(length)}
         if learner_metrics is not None:
             obs, mask, step_metrics = visited  # (T, E, ...): time-major from the scan
             episodes = episode_record(
@@ -391,7 +409,7 @@ class Trainer:
         if env.goal_size:
             metrics["eval_success_any"] = jnp.mean(reached)
             metrics["eval_success_final"] = jnp.mean(final.success)
-        metrics.update(env.exact_evaluation(functools.partial(self.act, state)))
+        metrics.update(env.exact_evaluation(functools.partial(self.env_policy, state)))
         return metrics
 
 
@@ -409,4 +427,12 @@ def make_train(config: ml_collections.ConfigDict, env: envs.Env | None = None) -
     """Builds the Trainer for `config` (and `env`, by default `envs.make(config.env_name)`)."""
     if env is None:
         env = envs.make(config.env_name, **dict(config.env_kwargs))
+    low, high = env.action_range
+    if config.scale_actions and config.learner in agents.IMITATION and not (
+            np.all(low == -1.0) and np.all(high == 1.0)):
+        config_lib.fail("scale_actions", True,
+                        f"accepted: False for learner {config.learner} on {config.env_name} "
+                        f"(action range [{float(low.min()):g}, {float(high.max()):g}]): its "
+                        f"demonstrations hold the env's own actions, which the learner is "
+                        f"given as is")
     return Trainer(config=config, env=env, learner=agents.make(config, env), trace_counts={})

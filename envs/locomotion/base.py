@@ -6,7 +6,9 @@ semantics are gymnasium's `*_v5.py` (read off gymnasium 1.4.0):
 - action: passed to `data.ctrl` as given (not clipped; MuJoCo clamps it to the actuators'
   ctrlrange, and the control cost is computed on the action as given, as gymnasium does), then
   `frame_skip` physics steps (HalfCheetah 5 x 10 ms, Hopper / Walker2d 4 x 2 ms, Ant 5 x 10 ms,
-  Humanoid 5 x 3 ms).
+  Humanoid 5 x 3 ms). `action_range` is that ctrlrange (Humanoid [-0.4, 0.4], the others
+  [-1, 1]); the trainer maps its learners' [-1, 1] onto it (`envs.scale_action`) unless a
+  config passes actions as is (`scale_actions=False`, the authors' VDI).
 - observation, reward terms and their default weights, healthy ranges (strict or inclusive
   bounds as in gymnasium), termination when unhealthy, reset noise: as in gymnasium (see each
   class). Velocities for the forward reward use gymnasium's quantities *after* `mj_step`, i.e.
