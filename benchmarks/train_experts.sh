@@ -32,7 +32,7 @@ export XLA_PYTHON_CLIENT_PREALLOCATE=false
 mkdir -p "$WORK" "$out"
 command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,driver_version,memory.total \
   --format=csv,noheader | tee "$out/card.txt"
-git rev-parse --short HEAD 2>/dev/null | tee "$out/commit.txt"
+echo "${VDX_COMMIT:-$(git rev-parse --short HEAD 2>/dev/null)}" | tee "$out/commit.txt"
 
 # the variant VDI imitates, re-derived from the recording's qpos/qvel (only it comes back: a
 # Humanoid recording in the full 348-D observation is too large for OUT)

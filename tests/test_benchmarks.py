@@ -1,9 +1,11 @@
 """The pure parts of the benchmark scripts: throughput.py's variants and profile_step.py's
 attribution of device kernels to named scopes, plot_fetch_seeds.py's rows and collapse marks,
-plot_one_demo.py's rows, imitation_gait.py's speed, stride and closeness."""
+plot_one_demo.py's rows, imitation_gait.py's speed, stride and closeness, program_size.py's
+rows."""
 
 import json
 import os
+import subprocess
 import sys
 
 import numpy as np
@@ -15,6 +17,7 @@ import imitation_gait  # noqa: E402
 import plot_fetch_seeds  # noqa: E402
 import plot_one_demo  # noqa: E402
 import profile_step  # noqa: E402
+import program_size  # noqa: E402
 import throughput  # noqa: E402
 
 
@@ -149,3 +152,24 @@ def test_gait_rows_give_speed_stride_and_closeness_to_the_shown_states(tmp_path,
     assert imitation_gait.main(["--demos", demos, str(tmp_path / "missing.npz")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("imitation_gait: error: ") and "missing.npz" in err[0]
+
+
+def test_program_size_rows_name_each_program_its_size_and_compile_time(capsys):
+    rows = program_size.env_programs("PointMass", batch=2, compile_too=True)
+    assert [r["program"] for r in rows] == ["PointMass step x2", "PointMass reset x2",
+                                             "PointMass step_with_auto_reset x2"]
+    step, reset, auto = (r["hlo_chars"] for r in rows)
+    assert min(step, reset) > 0 and auto > max(step, reset)  # the auto-reset holds both
+    assert all(r["compile_s"] > 0 and r["lower_s"] > 0 for r in rows)
+    assert "PointMass step_with_auto_reset x2" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("jobs,message", [(["vdi_rate:10", "nope:5"], "unknown job nope"),
+                                          (["collapse:5m"], "collapse:5m: SECONDS")])
+def test_gpu_session_refuses_bad_jobs_before_starting_any(tmp_path, jobs, message):
+    result = subprocess.run(["bash", os.path.join(REPO, "benchmarks", "gpu_session.sh"),
+                             str(tmp_path / "out"), *jobs], cwd=REPO, capture_output=True,
+                            text=True, env={**os.environ, "ROOT": str(tmp_path)})
+    assert result.returncode == 2 and message in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "stage").exists() and not (tmp_path / "out").exists()

@@ -320,6 +320,30 @@ def test_reset_observation_carries_the_sampled_qpos_qvel(name):
                                    rtol=1e-6, atol=1e-7)
 
 
+def test_reset_without_derived_observation_evaluates_kinematics_only_and_steps_the_same():
+    """Where the observation reads no derived quantity, reset evaluates only the position
+    kinematics (the auto-reset runs a reset in every step): its body positions are the full
+    forward pass's (the first step's velocity reads them: Ant's xpos, Humanoid's xipos) and the
+    step from it is the step from the fully forwarded state, bit for bit."""
+    env = envs.make("HalfCheetah-NonExploitable")
+    assert not env.needs_forward
+    state = jax.jit(env.reset)(jax.random.key(5))
+    qpos, qvel = state.data.physics.qpos, state.data.physics.qvel
+    full = jax.jit(env._forwarded)(qpos, qvel, jnp.zeros(env.action_size))
+    full = full.replace(qpos=qpos, qvel=qvel, qacc_warmstart=jnp.zeros_like(full.qacc_warmstart))
+    # not forwarded: gravity's bias force is the full pass's, zeros here
+    assert np.any(full.qfrc_bias) and not np.any(state.data.physics.qfrc_bias)
+    for field in ("xpos", "xipos", "xquat"):
+        np.testing.assert_allclose(getattr(state.data.physics, field), getattr(full, field),
+                                   rtol=0, atol=1e-6, err_msg=field)
+    forwarded = state.replace(data=state.data.replace(physics=full))
+    action = jnp.linspace(-1.0, 1.0, env.action_size)
+    a, b = jax.jit(env.step)(state, action), jax.jit(env.step)(forwarded, action)
+    for field in ("obs", "reward", "done"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+    np.testing.assert_array_equal(a.data.physics.qpos, b.data.physics.qpos)
+
+
 # ------------------------------------------------------------------ physics="mujoco" (C, host)
 def _c_physics_steps(name, steps, **settings):
     """The two envs, their resets, and per step t of a fixed random-action rollout on MJX: (MJX's

@@ -19,6 +19,10 @@ semantics are gymnasium's `*_v5.py` (read off gymnasium 1.4.0):
 - `State.done` once `episode_length` (1000) steps are taken (truncation: `terminated=0`) or on
   unhealthy termination (`terminated=1`). `step` never resets (`envs.core.step_with_auto_reset`
   does). Goal-less: `goal_size == 0`, `success == 0`.
+- reset: gymnasium's `set_state` (a full `mj_forward`) where the observation reads derived
+  quantities; otherwise only the position kinematics (`mjx.kinematics`), all that the first
+  step reads (body positions for its velocity; `mjx.step` recomputes the rest). The auto-reset
+  evaluates a reset in every step, so this cuts the env step's program by 29% (HalfCheetah).
 
 Departures (measured in tests/test_locomotion.py and docs/design.md, "Locomotion envs"):
 
@@ -234,6 +238,16 @@ class LocomotionEnv(Env):
         d = mjx.forward(self.mjx_model, d)
         return mjx.rne_postconstraint(self.mjx_model, d)
 
+    def _kinematics(self, qpos, qvel) -> mjx.Data:
+        """A Data at (qpos, qvel) with only the position kinematics evaluated (`mjx.kinematics`:
+        xpos, xipos, ...), what a reset needs when the observation reads no derived quantity:
+        `mjx.step` recomputes everything else from (qpos, qvel, ctrl, qacc_warmstart), and the
+        first step's velocity reads the body positions, as the C physics' reset does
+        (`_mujoco_kinematics`). A full forward pass here would double the env step's program
+        (it runs in every auto-reset step) for fields nothing reads."""
+        d = self._data0.replace(qpos=_f32(qpos), qvel=_f32(qvel))
+        return mjx.kinematics(self.mjx_model, d)
+
     def _obs(self, qpos, qvel, previous_action, data) -> jax.Array:
         obs = self._base_obs(_f32(qpos), _f32(qvel), data)
         if self.previous_action:
@@ -272,8 +286,10 @@ class LocomotionEnv(Env):
         zeros = jnp.zeros(self.action_size, jnp.float32)
         if self.physics_backend == "mujoco":
             d = self._mujoco_kinematics(qpos, qvel)
-        else:
+        elif self.needs_forward:
             d = self._forwarded(qpos, qvel, zeros)
+        else:
+            d = self._kinematics(qpos, qvel)
         # (qpos, qvel) as given, in the observation and the state: mjx.forward returns qpos with
         # its quaternions normalised, gymnasium keeps (and observes) them as set; both normalise
         # them in the first step

@@ -1,0 +1,106 @@
+#!/usr/bin/env bash
+# One device call: the named jobs side by side, each cut by SIGINT at its own budget (SIGKILL 30 s
+# later, so compile threads cannot hold the call), everything under ROOT/stage, which a collector
+# tars into OUT_DIR/stage.tgz every 60 s and once more at the end: what ran comes back even when
+# the call's limit cuts this script (the device brings back 8 files, so one archive).
+#
+#   bash benchmarks/gpu_session.sh OUT_DIR JOB:SECONDS [JOB:SECONDS ...]
+#
+# JOBs (all resume from ROOT/... when called again on the same warm machine):
+#   humanoid_ppo  brax PPO expert (issue 22) via benchmarks/train_experts.sh; a fresh machine
+#                 resumes from .runs/humanoid_ppo_run.tgz (carry it: stage's experts/ holds the
+#                 one to keep); PPO_ARGS (default --timesteps 60000000 --num-evals 31). It may
+#                 overrun SECONDS by one evaluation interval (up to +120 s), then records demos.
+#   collapse      FetchPush HER, 8 seeds, her_preset and her_clip49 (issue 23)
+#   vdi_grid_a, vdi_grid_b  the 9-seed HalfCheetah VDI actor_preactivation_l2 grids (issue 25)
+#   vdi_rate      HalfCheetah VDI updates/s at 3 seeds (issue 24): benchmarks/throughput.py
+#   env_rate      locomotion env steps/s next to brax's (issue 24): benchmarks/env_throughput.py
+#
+# Lessons of the 2026-12-21 call (benchmarks/RESULTS.md, GPU ledger): five processes compiling at
+# once on 16 cores left every one compiling after 330 s, so run one or two jobs per call for what
+# must finish, and keep the largest budget about 60 s under the call's limit.
+# env: ROOT (default /root), SMOKE=1 (smoke configs and tiny sizes: a CPU check of this script)
+set -u
+out=${1:?OUT_DIR}; shift
+[ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
+for spec in "$@"; do  # every job checked before any starts
+  name=${spec%%:*}; secs=${spec#*:}
+  case $name in humanoid_ppo|collapse|vdi_grid_a|vdi_grid_b|vdi_rate|env_rate) ;;
+    *) echo "gpu_session.sh: unknown job $name; accepted: humanoid_ppo collapse vdi_grid_a" \
+         "vdi_grid_b vdi_rate env_rate" >&2; exit 2 ;; esac
+  [[ $secs =~ ^[0-9]+$ ]] || { echo "gpu_session.sh: $spec: SECONDS must be a whole number" >&2; exit 2; }
+done
+
+ROOT=${ROOT:-/root}
+SMOKE=${SMOKE:-}
+stage=$ROOT/stage
+mkdir -p "$stage" "$out"
+export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$ROOT/jax-cache}
+command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,driver_version,memory.total \
+  --format=csv,noheader > "$stage/card.txt"
+# the commit measured: the device's copy of the tree may carry a stale .git, so .commit (written
+# here before the call, `git rev-parse --short HEAD > .commit`, and carried: carry [".whl",
+# ".commit"]) comes first; throughput.py and train_experts.sh read it
+export VDX_COMMIT=${VDX_COMMIT:-$(cat .commit 2>/dev/null || git rev-parse --short HEAD 2>/dev/null)}
+echo "commit $VDX_COMMIT" >> "$stage/card.txt"
+echo "start $(date -u +%FT%TZ) jobs $*" >> "$stage/card.txt"
+
+collect() {  # the runners' metrics into stage, stage into OUT (atomically)
+  local g
+  for g in a b; do
+    [ -f "$ROOT/vdi_$g/metrics.jsonl" ] && cp "$ROOT/vdi_$g/metrics.jsonl" "$stage/vdi_grid_${g}_metrics.jsonl"
+  done
+  tar czf "$out/.stage.tgz" -C "$stage" . 2>/dev/null && mv "$out/.stage.tgz" "$out/stage.tgz"
+}
+
+cfg() { echo "experiments/$1.py${SMOKE:+:smoke}"; }
+budget() { timeout -s INT -k 30 "$@"; }
+
+job() {  # NAME SECONDS
+  local name=$1 secs=$2 grid
+  case $name in
+    humanoid_ppo)
+      local ppo_args=${PPO_ARGS:---timesteps 60000000 --num-evals 31}
+      [ -n "$SMOKE" ] && ppo_args="--timesteps 2000 --num-envs 8 --num-evals 2"
+      PPO_ARGS=$ppo_args WORK=$ROOT/vdx-experts EPISODES=$([ -n "$SMOKE" ] && echo 1 || echo 20) \
+        bash benchmarks/train_experts.sh "$stage/experts" "humanoid_ppo:$secs" ;;
+    collapse)
+      WORK=$ROOT/vdx-collapse VARIANT_ARG=${SMOKE:+:smoke} SEEDS=$([ -n "$SMOKE" ] && echo 2 || echo 8) \
+        bash benchmarks/fetch_push_collapse.sh "$stage/collapse" "$secs" her_preset her_clip49 ;;
+    vdi_grid_a|vdi_grid_b)
+      [ "$name" = vdi_grid_a ] && grid='[0,0,0,1e-3,1e-3,1e-3,1e-2,1e-2,1e-2]' ||
+        grid='[3e-3,3e-3,3e-3,3e-2,3e-2,3e-2,1e-1,1e-1,1e-1]'
+      budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" \
+        --workdir "$ROOT/vdi_${name#vdi_grid_}" --config.num_seeds=9 \
+        --config.sweep.actor_preactivation_l2="$grid" --config.checkpoint_minutes=1.5 ;;
+    vdi_rate)
+      if [ -n "$SMOKE" ]; then set -- --envs 4 --set updates_per_train_step=2 --chunk 2 --repeats 1
+      else set -- --envs 100 --set updates_per_train_step=10 --chunk 200 --repeats 2; fi
+      budget "$secs" python3 benchmarks/throughput.py --config "$(cfg halfcheetah_vdi)" --seeds 3 \
+        "$@" --out "$stage/throughput_vdi_halfcheetah.json" ;;
+    env_rate)
+      if [ -n "$SMOKE" ]; then set -- --envs HalfCheetah --batches 4 --steps 2 --no-latency
+      else set -- --suite locomotion --batches 1 1024 8192; fi
+      budget "$secs" python3 benchmarks/env_throughput.py "$@" --time-budget $((secs * 8 / 10)) \
+        --out-dir "$stage/env_rate" ;;
+    *) return 2 ;;  # checked above
+  esac
+}
+
+pids=()
+for spec in "$@"; do
+  job "${spec%%:*}" "${spec#*:}" > "$stage/${spec%%:*}.log" 2>&1 &
+  pids+=($!)
+done
+( while sleep 60; do collect; done ) > /dev/null 2>&1 &
+collector=$!
+trap 'collect' EXIT
+wait "${pids[@]}"
+pkill -P "$collector" 2>/dev/null; kill "$collector" 2>/dev/null
+echo "end $(date -u +%FT%TZ)" >> "$stage/card.txt"
+command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=utilization.gpu,memory.used \
+  --format=csv,noheader >> "$stage/card.txt"
+collect
+cat "$stage/card.txt"; du -sh "$out/stage.tgz"
+for spec in "$@"; do echo "== ${spec%%:*}"; tail -n 6 "$stage/${spec%%:*}.log" | cut -c1-300; done
