@@ -13,7 +13,7 @@ from vdx import train
 
 BASELINE = os.path.join(os.path.dirname(__file__), "data", "refactor_baseline.json")
 STEPS = 120  # as recorded
-ADDED_LATER = {"q_max", "critic_saturation"}
+ADDED_LATER = {"q_max", "critic_saturation", "eval_length"}
 
 
 def _config(domain, learner):
@@ -33,7 +33,8 @@ def test_smoke_metrics_match_pre_refactor_recording(case):
     got = {k: np.asarray(v)[:, -20:].mean(axis=1) for k, v in metrics.items()}
     got.update({k: np.asarray(v) for k, v in ev.items()})
     got["updates"] = np.asarray(state.updates)
-    # the critic diagnostics added after the recording (issue 23) are the only new metrics
+    # the critic diagnostics (issue 23) and the evaluation's episode length (f3c37c4), added after
+    # the recording, are the only new metrics
     assert set(expected) <= set(got) and set(got) - set(expected) <= ADDED_LATER
     for name, want in expected.items():
         np.testing.assert_allclose(got[name], want, rtol=2e-4, atol=2e-5, err_msg=name)
