@@ -5,7 +5,8 @@ Issue 24's target is a compile of at most 60 s per program; this says which part
 is large. For each: the seconds to lower (trace to StableHLO), the seconds to compile, and the
 StableHLO text's size in characters (a device-independent measure of the program).
 
-    python benchmarks/program_size.py --env HalfCheetah-NonExploitable --batch 100
+    python benchmarks/program_size.py --env HalfCheetah-NonExploitable --batch 100 \
+        --env Humanoid:include_cinert_in_observation=false
     python benchmarks/program_size.py --config experiments/halfcheetah_vdi.py --no-compile
 
 Prints one line per program and writes JSON rows with --out.
@@ -22,6 +23,7 @@ import jax
 import jax.numpy as jnp
 
 import envs
+from env_throughput import make_env  # NAME or NAME:key=value,... as env_throughput.py takes
 from vdx import cli, train
 
 
@@ -44,7 +46,7 @@ def measure(name: str, fn, args, compile_too: bool) -> dict:
 
 
 def env_programs(name: str, batch: int, compile_too: bool) -> list[dict]:
-    env = envs.make(name)
+    env = make_env(name, {})
     keys = jax.ShapeDtypeStruct((batch, 2), jnp.uint32)
     states = jax.eval_shape(jax.vmap(env.reset), keys)
     actions = jax.ShapeDtypeStruct((batch, env.action_size), jnp.float32)
@@ -69,7 +71,8 @@ def chunk_program(config_path: str, compile_too: bool) -> list[dict]:
 def main():
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env", action="append", default=[], help="a registered env name")
+    parser.add_argument("--env", action="append", default=[],
+                        help="a registered env name, optionally NAME:key=value,key=value")
     parser.add_argument("--batch", type=int, default=100)
     parser.add_argument("--config", action="append", default=[], help="a config path[:variant]")
     parser.add_argument("--no-compile", action="store_true", help="lower only (size, no compile)")
