@@ -20,6 +20,15 @@
 # once on 16 cores left every one compiling after 330 s, so run one or two jobs per call for what
 # must finish, and keep the largest budget about 60 s under the call's limit.
 # env: ROOT (default /root), SMOKE=1 (smoke configs and tiny sizes: a CPU check of this script)
+#
+# A session's 30 device minutes, for example (the order the developers' guide suggests):
+#   here:    git rev-parse --short HEAD > .commit
+#   call 1:  <the wheel install>; bash benchmarks/gpu_session.sh $OUT humanoid_ppo:300 vdi_rate:300
+#            (limit 600 s; carry [".whl", ".commit"], plus ".runs" once a run archive is kept)
+#   here:    tar xzf stage.tgz; keep experts/humanoid_ppo_run.tgz as .runs/humanoid_ppo_run.tgz
+#   calls 2, 3 on the warm machine: bash benchmarks/gpu_session.sh $OUT humanoid_ppo:330 (resumes;
+#            each call records and re-observes 20 demonstrations from the latest checkpoint)
+#   (PPO's budget + 120 s cap + about 2 minutes of recording must stay under the 600-s limit)
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }

@@ -36,8 +36,7 @@ def measure(name: str, fn, args, compile_too: bool) -> dict:
         start = time.perf_counter()
         lowered.compile()
         compile_s = time.perf_counter() - start
-    row = {"program": name, "lower_s": round(lower_s, 2),
-           "compile_s": None if compile_s is None else round(compile_s, 2),
+    row = {"program": name, "lower_s": lower_s, "compile_s": compile_s,
            "hlo_chars": len(lowered.as_text()), "device": jax.devices()[0].device_kind}
     compiled = "" if compile_s is None else f"  compile {compile_s:6.1f} s"
     print(f"{name:40s} lower {lower_s:5.1f} s{compiled}  {row['hlo_chars'] / 1e6:5.2f}M chars",

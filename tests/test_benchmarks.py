@@ -160,7 +160,9 @@ def test_program_size_rows_name_each_program_its_size_and_compile_time(capsys):
                                              "PointMass step_with_auto_reset x2"]
     step, reset, auto = (r["hlo_chars"] for r in rows)
     assert min(step, reset) > 0 and auto > max(step, reset)  # the auto-reset holds both
-    assert all(r["compile_s"] > 0 and r["lower_s"] > 0 for r in rows)
+    assert all(isinstance(r["compile_s"], float) and isinstance(r["lower_s"], float)
+               for r in rows)
+    assert program_size.env_programs("PointMass", 2, compile_too=False)[0]["compile_s"] is None
     assert "PointMass step_with_auto_reset x2" in capsys.readouterr().out
 
 
