@@ -32,11 +32,11 @@
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
+JOBS=" humanoid_ppo collapse vdi_grid_a vdi_grid_b vdi_rate env_rate "
 for spec in "$@"; do  # every job checked before any starts
   name=${spec%%:*}; secs=${spec#*:}
-  case $name in humanoid_ppo|collapse|vdi_grid_a|vdi_grid_b|vdi_rate|env_rate) ;;
-    *) echo "gpu_session.sh: unknown job $name; accepted: humanoid_ppo collapse vdi_grid_a" \
-         "vdi_grid_b vdi_rate env_rate" >&2; exit 2 ;; esac
+  [[ $JOBS == *" $name "* ]] || {
+    echo "gpu_session.sh: unknown job $name; accepted:${JOBS% }" >&2; exit 2; }
   [[ $secs =~ ^[0-9]+$ ]] || { echo "gpu_session.sh: $spec: SECONDS must be a whole number" >&2; exit 2; }
 done
 
@@ -93,7 +93,6 @@ job() {  # NAME SECONDS
       else set -- --suite locomotion --batches 1 1024 8192; fi
       budget "$secs" python3 benchmarks/env_throughput.py "$@" --time-budget $((secs * 8 / 10)) \
         --out-dir "$stage/env_rate" ;;
-    *) return 2 ;;  # checked above
   esac
 }
 

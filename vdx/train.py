@@ -144,8 +144,8 @@ def init_seeds(trainer: "Trainer") -> TrainState:
 
 def seed_policy(trainer: "Trainer", state: TrainState, seed_index: int = 0):
     """`policy(obs, goal) -> action`: the deterministic policy of seed `seed_index` of a
-    seed-stacked state, as the env is given it (`Trainer.env_action`) (only `state.learner` is read, so a state restored without its replay
-    buffer serves)."""
+    seed-stacked state, as the env is given it (`Trainer.env_action`). Only `state.learner` is
+    read, so a state restored without its replay buffer serves."""
     learner_state = jax.tree.map(lambda x: x[seed_index], state.learner)
     return lambda obs, goal: trainer.env_action(
         trainer.learner.act(learner_state, obs, goal, False))
@@ -218,8 +218,8 @@ class Trainer:
 
     def _behaviour(self, state: TrainState, env_state: envs.State, key: jax.Array):
         """(action, extras), before clipping to [-1, 1] (and `env_action`): the learner's own
-        behaviour policy where
-        it has one (`Learner.behaviour`), else `_behaviour_action` (no extras)."""
+        behaviour policy where it has one (`Learner.behaviour`), else `_behaviour_action` (no
+        extras)."""
         if self.learner.behaviour is not None:
             return self.learner.behaviour(state.learner, env_state.obs, env_state.desired_goal, key)
         return self._behaviour_action(state, env_state, key), {}
