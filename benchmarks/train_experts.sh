@@ -9,7 +9,9 @@
 #       default tasks: halfcheetah:420:3 humanoid:480:3; TASK humanoid_ppo (or halfcheetah_ppo)
 #       trains with brax's PPO instead (vdx/brax_ppo.py; SEEDS ignored, PPO_ARGS passed on)
 #   env: WORK (default /root/vdx-experts; runs resume from WORK/TASK when called again on the
-#        same machine; a PPO task without one resumes from CARRIED/TASK_run.tgz, default
+#        same machine; RECORD_ARGS: more `vdx.demos record` flags of a PPO task, e.g.
+#        --env-kwargs {"integrator":null} (no spaces: word-split) to record an expert trained
+#        with PPO_ARGS --env-kwargs {"integrator":"euler"} on the model's RK4; a PPO task without one resumes from CARRIED/TASK_run.tgz, default
 #        .runs, the OUT_DIR/TASK_run.tgz of an earlier session), EPISODES (recorded per task, default 20), VARIANT (":smoke" for a CPU
 #        check of this script), EXTRA (more --config overrides for every run)
 #
@@ -24,6 +26,7 @@ EPISODES=${EPISODES:-20}
 VARIANT=${VARIANT:-}
 EXTRA=${EXTRA:-}
 PPO_ARGS=${PPO_ARGS:-}
+RECORD_ARGS=${RECORD_ARGS:-}
 CARRIED=${CARRIED:-.runs}
 export PYTHONUNBUFFERED=1 JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$WORK/jax-cache}
@@ -69,7 +72,8 @@ expert() {  # TASK SECONDS SEEDS: train, then record the best seed
   [ -f "$run/metrics.jsonl" ] && cp "$run/metrics.jsonl" "$out/${task}_expert_metrics.jsonl"
   fi
   if [ -d "$run/checkpoints" ] && [ "${task%_ppo}" != "$task" ]; then
-    python3 -m vdx.demos record --expert "$run" --episodes "$EPISODES" \
+    # shellcheck disable=SC2086
+    python3 -m vdx.demos record --expert "$run" --episodes "$EPISODES" $RECORD_ARGS \
       --out "$WORK/${task}_expert_demos.npz" --force >> "$log" 2>&1 &&
       python3 -m vdx.demos reobserve "$WORK/${task}_expert_demos.npz" --env "${NONEXPLOITABLE[${task%_ppo}]}" \
         --env-kwargs "${NONEXPLOITABLE_KWARGS[${task%_ppo}]}" --out "$out/${task}_nonexploitable.npz" --force >> "$log" 2>&1 &&

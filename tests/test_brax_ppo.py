@@ -6,6 +6,7 @@ import os
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import envs
 from vdx import brax_ppo, demofile, demos
@@ -98,3 +99,46 @@ def test_demos_record_on_the_other_physics(tmp_path):
     for d in (mjx_demos, c_demos):
         np.testing.assert_allclose(d.actions[0], jax.vmap(policy)(jnp.asarray(d.obs[0])),
                                    atol=1e-5)
+
+
+def test_demos_record_in_another_variant_of_the_run_env(tmp_path, capsys):
+    """An expert trained on cheaper physics (here integrator=rk4 on HalfCheetah, whose model is
+    Euler; the Humanoid expert the other way round) is recorded on the env's own with
+    `--env-kwargs '{"integrator": null}'`: the file names the env without the setting. A setting
+    that changes the observation, or text that is not a JSON object, is one line and no file."""
+    run_kwargs = {**ENV_KWARGS, "integrator": "rk4"}
+    policy = _fake_run(tmp_path, envs.make("HalfCheetah", **run_kwargs), run_kwargs)
+    out = str(tmp_path / "own.npz")
+    assert demos.main(["record", "--expert", str(tmp_path), "--episodes", "1", "--out", out,
+                       "--env-kwargs", '{"integrator": null}']) == 0
+    d = demofile.load(out)  # validated against the env it names: HalfCheetah's own Euler
+    assert d.env_kwargs == ENV_KWARGS
+    np.testing.assert_allclose(d.actions[0], jax.vmap(policy)(jnp.asarray(d.obs[0])), atol=1e-5)
+    bad = str(tmp_path / "bad.npz")
+    for text, message in (('{"observation": "no_x_velocity"}', "observes 16-D"),
+                          ('[1]', "accepted: a JSON object"), ('{x', "not valid JSON")):
+        capsys.readouterr()
+        assert demos.main(["record", "--expert", str(tmp_path), "--episodes", "1", "--out", bad,
+                           "--env-kwargs", text]) == 2
+        errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+        assert len(errors) == 1 and message in errors[0], errors
+        assert not os.path.exists(bad)
+
+
+def test_train_init_from_takes_a_run_that_observes_and_acts_alike(tmp_path):
+    """`train --init-from RUN` starts from RUN's latest checkpoint only where RUN's env observes
+    and acts as the new one: HalfCheetah with another integrator does, HalfCheetah-NonExploitable
+    (16-D) does not (one line, before PPO compiles)."""
+    source = tmp_path / "source"
+    source.mkdir()
+    _fake_run(source, envs.make("HalfCheetah", **ENV_KWARGS))
+    same = brax_ppo._initial_checkpoint(str(source), envs.make("HalfCheetah", integrator="rk4"))
+    assert same == os.path.abspath(brax_ppo.latest_checkpoint(str(source)))
+    assert same.endswith("000000004096")
+    with pytest.raises(ValueError, match="observes 17-D and acts 6-D, this one 16-D"):
+        brax_ppo._initial_checkpoint(str(source), envs.make("HalfCheetah-NonExploitable"))
+    with pytest.raises(ValueError, match="not a brax PPO run"):
+        brax_ppo._initial_checkpoint(str(tmp_path), envs.make("HalfCheetah"))
+    out = tmp_path / "new"
+    assert brax_ppo.main(["train", "--env", "HalfCheetah-NonExploitable", "--out", str(out),
+                          "--init-from", str(source), "--timesteps", "10"]) == 2

@@ -221,6 +221,21 @@ def test_observation_sizes():
     assert envs.make("HalfCheetah-NonExploitable", previous_action=True).observation_size == 22
 
 
+def test_constraint_observation_spans_the_contact_forces():
+    """`constraint_observation`: the features read from the constraint solve (cfrc_ext[1:], 13
+    bodies x 6 for Humanoid and Ant), which vdx.demofile checks more loosely; None where the
+    observation has none (no compile)."""
+    assert envs.make("Humanoid").constraint_observation == (270, 348)
+    assert envs.make("Humanoid", previous_action=True).constraint_observation == (270, 348)
+    assert envs.make("Humanoid", include_cinert_in_observation=False,
+                     include_cvel_in_observation=False).constraint_observation == (62, 140)
+    assert envs.make("Ant").constraint_observation == (27, 105)
+    for name, kwargs in (("Humanoid", {"include_cfrc_ext_in_observation": False}),
+                         ("Humanoid-NonExploitable", {}), ("HalfCheetah", {}),
+                         ("Ant", {"include_cfrc_ext_in_observation": False})):
+        assert envs.make(name, **kwargs).constraint_observation is None, name
+
+
 def test_action_ranges_and_scaling_onto_them():
     """`action_range` is the actuators' ctrlrange, gymnasium's action space: Humanoid's
     [-0.4, 0.4], the others' [-1, 1]. `envs.scale_action` maps a learner's [-1, 1] onto it

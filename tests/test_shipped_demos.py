@@ -17,6 +17,8 @@ from vdx.agents import imitation
 SHIPPED = {
     "demos/halfcheetah_nonexploitable.npz": ("HalfCheetah-NonExploitable", 1000, 6000.0,
                                              "experiments/halfcheetah_vdi.py"),
+    "demos/humanoid_nonexploitable.npz": ("Humanoid-NonExploitable", 1000, 5000.0,
+                                          "experiments/humanoid_vdi.py"),
 }
 HALFCHEETAH_DT = 0.05  # 5 frames of 0.01 s (gymnasium v5)
 
@@ -27,7 +29,10 @@ def test_shipped_demonstrations_validate_and_meet_the_expert_target(path):
     demos = demofile.load(os.path.join(REPO, path))  # validates against the env it names
     assert demos.env_name == env_name
     assert demos.num_trajectories >= 16  # Figure 3's largest GAIL selection is 16 x 50
-    assert np.all(demos.lengths == length), demos.lengths  # full episodes, no fall
+    assert np.all(demos.lengths == length), demos.lengths  # full episodes
+    if env_name.startswith("Humanoid"):  # no fall (this variant does not end an episode there)
+        z = demos.qpos[:, :, 2]  # every state of the full episodes: torso height in (1, 2)
+        assert np.all((z > 1.0) & (z < 2.0)), (z.min(), z.max())
     assert np.all(demos.returns >= min_return), demos.returns
     np.testing.assert_allclose(demos.returns, demos.rewards.sum(axis=1), rtol=1e-5)
     assert "expert" in demos.source or "brax PPO" in demos.source, demos.source

@@ -19,7 +19,10 @@ wall-clock, evaluation returns) and `checkpoints/<env steps>/` (brax's own orbax
 (normaliser, policy, value) parameters with its network config). `train` on an existing DIR
 resumes from its latest checkpoint (parameters and observation statistics; the optimiser state
 starts afresh, as brax's restore does) until `--timesteps` in all; `--seconds` stops it after
-the first evaluation past that wall-clock budget, so one call fits a time slice.
+the first evaluation past that wall-clock budget, so one call fits a time slice. `--init-from
+RUN` starts a new DIR from another run's latest checkpoint: an expert trained on cheaper
+physics (`--env-kwargs '{"integrator":"euler"}'`, 4x fewer forward passes than Humanoid's RK4)
+is finished on the env's own, or recorded there directly (`vdx.demos record --env-kwargs`).
 
 Hyper-parameters (`PPO_SETTINGS`): the MJX tutorial's Humanoid (brax/mujoco "MJX" colab):
 3072 envs, unroll 10, batch 512 x 24 minibatches, 8 updates per batch, gamma 0.97, lr 3e-4,
@@ -120,8 +123,14 @@ def latest_checkpoint(path: str) -> str | None:
 
 def train(env_name: str, out: str, timesteps: int, seconds: float | None = None, seed: int = 0,
           env_kwargs: dict | None = None, settings: dict | None = None,
-          num_evals: int = 25, log: Callable[[str], None] = print) -> dict:
-    """Trains (or resumes) a PPO expert in `out`; returns the run record (`brax_ppo.json`)."""
+          num_evals: int = 25, init_from: str | None = None,
+          log: Callable[[str], None] = print) -> dict:
+    """Trains (or resumes) a PPO expert in `out`; returns the run record (`brax_ppo.json`).
+
+    `init_from`: another run whose latest checkpoint (parameters and observation statistics)
+    starts a new `out`, e.g. an expert trained on cheaper physics (`integrator="euler"`) and
+    finished on the env's own; it must observe and act alike. Ignored once `out` has a
+    checkpoint of its own."""
     from brax.training.agents.ppo import checkpoint as ppo_checkpoint
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
@@ -142,6 +151,9 @@ def train(env_name: str, out: str, timesteps: int, seconds: float | None = None,
         log(f"brax_ppo: {out} has {run['env_steps']} env steps already (>= {timesteps})")
         return run
     restore = latest_checkpoint(out)
+    if restore is None and init_from is not None:
+        restore = _initial_checkpoint(init_from, env)
+        run["init_from"] = restore
     done_before, t0 = run["env_steps"], time.time()
     log(f"brax_ppo: {env_name} PPO, {left} env steps to go"
         + (f", resuming {restore}" if restore else "") + " (compiling first)")
@@ -178,6 +190,25 @@ def train(env_name: str, out: str, timesteps: int, seconds: float | None = None,
     run["wall_seconds"] += time.time() - t0
     _write_run(out, run)
     return run
+
+
+def _initial_checkpoint(path: str, env: envs.Env) -> str:
+    """The latest checkpoint of run `path`, checked to fit `env` (see `train`'s init_from)."""
+    if not is_run(path):
+        raise ValueError(f"--init-from {path}: not a brax PPO run (no {RUN_FILE}); accepted: "
+                         f"the --out of an earlier `python -m vdx.brax_ppo train`")
+    source = read_run(path)
+    source_env = envs.make(source["env_name"], **source["env_kwargs"])
+    if ((source_env.observation_size, source_env.action_size)
+            != (env.observation_size, env.action_size)):
+        raise ValueError(f"--init-from {path}: its env {source['env_name']} "
+                         f"{source['env_kwargs']} observes {source_env.observation_size}-D and "
+                         f"acts {source_env.action_size}-D, this one {env.observation_size}-D "
+                         f"and {env.action_size}-D; accepted: a run that observes and acts alike")
+    ckpt = latest_checkpoint(path)
+    if ckpt is None:
+        raise ValueError(f"--init-from {path}: no checkpoint yet")
+    return os.path.abspath(ckpt)
 
 
 def load_policy(path: str):
@@ -226,6 +257,9 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--num-evals", type=int, default=25)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--env-kwargs", default="{}", metavar="JSON")
+    tr.add_argument("--init-from", default=None, metavar="RUN_DIR",
+                    help="start a new --out from this run's latest checkpoint (same "
+                         "observation and action; e.g. trained with integrator=euler)")
     tr.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a PPO setting (PPO_SETTINGS), e.g. --set batch_size=256")
     args = parser.parse_args(argv)
@@ -238,7 +272,8 @@ def main(argv: list[str] | None = None) -> int:
     log = lambda m: print(m, file=sys.stderr, flush=True)
     try:
         run = train(args.env, args.out, args.timesteps, args.seconds, args.seed,
-                    json.loads(args.env_kwargs), settings, args.num_evals, log)
+                    json.loads(args.env_kwargs), settings, args.num_evals, args.init_from,
+                    log)
     except ValueError as e:
         print(f"vdx.brax_ppo: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2

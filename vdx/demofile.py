@@ -71,6 +71,10 @@ ARRAY_FIELDS = ("obs", "actions", "rewards", "lengths", "qpos", "qvel", "returns
 META_FIELDS = ("env_name", "env_kwargs", "source", "created")
 VARIANTS = ("states", "states+previous_action")
 OBSERVE_TOLERANCE = 1e-3  # stored vs re-derived observations, relative to each feature's scale
+# ... for the features an env reads from its constraint solve (`constraint_observation`: contact
+# forces, warm-started Newton): the walking PPO Humanoid expert's 20 episodes differ by up to
+# 4.5e-2 of their range, a wrong variant by O(1)
+CONSTRAINT_OBSERVE_TOLERANCE = 0.2
 
 # The authors' selections (../shared/docs/vdi-spec.md section 3): trajectory 0, every 20th state
 # from index 10 (50 states of a 1000-step episode); Humanoid: pairs (s_{t+1}, a_t), t = 10..990.
@@ -379,7 +383,9 @@ def check_against_env(demos: Demonstrations, env, *, same_variant: bool = False,
     (nq, nv) must match. With `same_variant` (the env the file names), the observation size must
     match too, and where the env has `observe`, the stored observations must equal
     `env.observe(qpos[t], qvel[t], actions[t-1])` (zeros before the first step) to within
-    `OBSERVE_TOLERANCE` of each feature's largest magnitude (at least 1)."""
+    `OBSERVE_TOLERANCE` of each feature's largest magnitude (at least 1), or to within
+    `CONSTRAINT_OBSERVE_TOLERANCE` for the features the env reads from its constraint solve
+    (`env.constraint_observation`)."""
     label = env_label or f"env {type(env).__name__}"
     if int(env.action_size) != demos.action_size:
         raise DemoError(f"{demos.name}: field 'actions' has size {demos.action_size} but {label} "
@@ -401,11 +407,16 @@ def check_against_env(demos: Demonstrations, env, *, same_variant: bool = False,
         b, t = np.nonzero(np.arange(demos.max_length)[None, :] < demos.lengths[:, None])
         derived = derive_observations(demos, env, b, t)
         stored = demos.obs[b, t]
-        # relative to each feature's scale: derived quantities behind a constraint solve (the
-        # standard Humanoid's contact forces) differ in float32 by ~1e-4 of their range between
-        # the env's step and a recomputation; another variant or env differs by O(1)
+        # relative to each feature's scale: quantities behind the constraint solve (contact
+        # forces) differ between the env's step and a recomputation by up to ~5e-2 of their
+        # range (the solver's warm start), the rest by float32 rounding; another variant or env
+        # differs by O(1)
         scale = np.maximum(1.0, np.abs(stored).max(axis=0))
-        close = (np.abs(derived - stored) <= OBSERVE_TOLERANCE * scale).all(axis=1)
+        tolerance = np.full(scale.shape, OBSERVE_TOLERANCE)
+        span = getattr(env, "constraint_observation", None)
+        if span is not None:
+            tolerance[span[0]:span[1]] = CONSTRAINT_OBSERVE_TOLERANCE
+        close = (np.abs(derived - stored) <= tolerance * scale).all(axis=1)
         if not close.all():
             i = int(np.flatnonzero(~close)[0])
             raise DemoError(f"{demos.name}: field 'obs' at [{int(b[i])}, {int(t[i])}] differs "

@@ -245,6 +245,11 @@ def _parser() -> argparse.ArgumentParser:
                      help="roll out on this physics of the run's env (default: the run's; an "
                           "expert trained with physics=mujoco is recorded on mjx, the physics "
                           "the learners train on, with --physics mjx)")
+    rec.add_argument("--env-kwargs", default=None, metavar="JSON",
+                     help="env settings over the run's, as a JSON object; null restores a "
+                          "setting's default, e.g. '{\"integrator\": null}' records an "
+                          "expert trained with integrator=euler on the model's RK4 (the "
+                          "observation must stay the policy's)")
     rec.add_argument("--force", action="store_true", help="overwrite FILE if it exists")
     reo = sub.add_parser("reobserve", help="re-derive a file's observations in another "
                                            "variant of the same physics (from qpos/qvel)")
@@ -270,15 +275,20 @@ def _check_out(out: str, force: bool) -> None:
         raise DemoError(f"--out={out!r} exists; accepted: a new file, or --force to overwrite it")
 
 
+def _json_object(flag: str, text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise DemoError(f"{flag}={text!r} is not valid JSON ({e.msg}); "
+                        f"accepted: a JSON object of env settings") from None
+    if not isinstance(value, dict):
+        raise DemoError(f"{flag}={text!r} is invalid; accepted: a JSON object")
+    return value
+
+
 def _reobserve_command(args, log) -> str:
     _check_out(args.out, args.force)
-    try:
-        env_kwargs = json.loads(args.env_kwargs)
-    except json.JSONDecodeError as e:
-        raise DemoError(f"--env-kwargs={args.env_kwargs!r} is not valid JSON ({e.msg}); "
-                        f"accepted: a JSON object of env settings") from None
-    if not isinstance(env_kwargs, dict):
-        raise DemoError(f"--env-kwargs={args.env_kwargs!r} is invalid; accepted: a JSON object")
+    env_kwargs = _json_object("--env-kwargs", args.env_kwargs)
     demos = load(args.file)
     target = make_named_env(dataclasses.replace(demos, env_name=args.env, env_kwargs=env_kwargs,
                                                 path=f"--env {args.env}"))
@@ -299,6 +309,8 @@ def _record_command(args, log) -> str:
             raise DemoError(f"--{name.replace('_', '-')}={value} is invalid; accepted: an "
                             f"integer >= 1")
     _check_out(args.out, args.force)
+    extra_kwargs = (None if args.env_kwargs is None
+                    else _json_object("--env-kwargs", args.env_kwargs))
     accepted = ("accepted: the workdir of a `python -m vdx.run` training run or of a "
                 "`python -m vdx.brax_ppo train` run")
     if not os.path.isdir(args.expert):
@@ -320,18 +332,30 @@ def _record_command(args, log) -> str:
     else:
         config, env, policy_fn = load_policy(args.expert, args.seed_index)
         env_name, env_kwargs = config.env_name, dict(config.env_kwargs)
+    overrides, flag = {}, None
     if args.physics is not None:
         if not hasattr(env, "physics_backend"):
             raise DemoError(f"--physics {args.physics}: env {env_name} has no physics setting; "
                             f"accepted: a run of a MuJoCo locomotion env")
-        if env.physics_backend != args.physics:
-            env_kwargs = {k: v for k, v in env_kwargs.items() if k != "physics"}
-            if args.physics != "mjx":  # (mjx is the default: the file names no physics then)
-                env_kwargs["physics"] = args.physics
-            try:
-                env = envs.make(env_name, **env_kwargs)
-            except ValueError as e:
-                raise DemoError(f"--physics {args.physics}: {first_line(e)}") from None
+        if env.physics_backend != args.physics:  # (mjx is the default: the file names none)
+            overrides["physics"] = None if args.physics == "mjx" else args.physics
+        flag = f"--physics {args.physics}"
+    if extra_kwargs is not None:
+        overrides.update(extra_kwargs)
+        flag = f"--env-kwargs {args.env_kwargs}"
+    if overrides:  # the policy recorded in another variant of its env
+        env_kwargs = {k: v for k, v in {**env_kwargs, **overrides}.items() if v is not None}
+        try:
+            target = envs.make(env_name, **env_kwargs)
+        except (TypeError, ValueError) as e:
+            raise DemoError(f"{flag}: {first_line(e)}") from None
+        if (target.observation_size, target.action_size) != (env.observation_size,
+                                                             env.action_size):
+            raise DemoError(f"{flag}: {env_name} {env_kwargs} observes {target.observation_size}"
+                            f"-D and acts {target.action_size}-D, the policy "
+                            f"{env.observation_size}-D and {env.action_size}-D; accepted: "
+                            f"settings that keep the observation and action")
+        env = target
     log(f"vdx.demos: {policy_fn.description}; env {env_name} {env_kwargs or ''}")
     steps = args.max_steps or env.episode_length
     log(f"vdx.demos: recording {args.episodes} episodes of up to {steps} steps "

@@ -196,6 +196,14 @@ class LocomotionEnv(Env):
         return int(self.mj_model.nu)
 
     @property
+    def constraint_observation(self) -> tuple[int, int] | None:
+        """(start, stop) of the observation features read from the constraint solve (contact
+        forces, `cfrc_ext`), or None. Newton's few iterations start from the previous step's
+        accelerations (warm start), so a recomputation from (qpos, qvel) alone reproduces these
+        only to the solver's accuracy (vdx.demofile checks them more loosely)."""
+        return None
+
+    @property
     def nq(self) -> int:
         return int(self.mj_model.nq)
 
@@ -532,6 +540,13 @@ class Ant(LocomotionEnv):
     def needs_forward(self):
         return bool(self.settings["include_cfrc_ext_in_observation"])
 
+    @property
+    def constraint_observation(self):
+        if not self.needs_forward:
+            return None
+        start = self.nq - 2 + self.nv
+        return start, start + 6 * (self.mj_model.nbody - 1)
+
     def _contact_forces(self, data):
         return jnp.clip(_field(data, "cfrc_ext"), *self.settings["contact_force_range"])
 
@@ -601,6 +616,16 @@ class Humanoid(LocomotionEnv):
         return s["observation"] == "gymnasium" and any(
             s[f"include_{k}_in_observation"] for k in ("cinert", "cvel", "qfrc_actuator",
                                                        "cfrc_ext"))
+
+    @property
+    def constraint_observation(self):
+        s, bodies = self.settings, self.mj_model.nbody - 1
+        if s["observation"] != "gymnasium" or not s["include_cfrc_ext_in_observation"]:
+            return None
+        start = (self.nq - 2 + self.nv + 10 * bodies * s["include_cinert_in_observation"]
+                 + 6 * bodies * s["include_cvel_in_observation"]
+                 + (self.nv - 6) * s["include_qfrc_actuator_in_observation"])
+        return start, start + 6 * bodies
 
     def _base_obs(self, qpos, qvel, data):
         s = self.settings
