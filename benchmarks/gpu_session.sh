@@ -12,7 +12,10 @@
 #                 one to keep); PPO_ARGS (default --timesteps 60000000 --num-evals 31). It may
 #                 overrun SECONDS by one evaluation interval (up to +120 s), then records demos.
 #   collapse      FetchPush HER, 8 seeds, her_preset and her_clip49 (issue 23)
-#   vdi_grid_a, vdi_grid_b  the 9-seed HalfCheetah VDI actor_preactivation_l2 grids (issue 25)
+#   humanoid_vdi  the headline command, `python -m vdx.run --config experiments/humanoid_vdi.py`,
+#                 with 3 seeds (issues 22 and 25; its console log and metrics come back)
+#   vdi_grid_a, vdi_grid_b  the 9-seed HalfCheetah VDI actor_preactivation_l2 grids (issue 25;
+#                 grid a's first 3 seeds are the preset, the authors' l2 = 0)
 #   vdi_rate      HalfCheetah VDI updates/s at 3 seeds (issue 24): benchmarks/throughput.py
 #   env_rate      locomotion env steps/s next to brax's (issue 24): benchmarks/env_throughput.py
 #
@@ -21,18 +24,17 @@
 # must finish, and keep the largest budget about 60 s under the call's limit.
 # env: ROOT (default /root), SMOKE=1 (smoke configs and tiny sizes: a CPU check of this script)
 #
-# A session's 30 device minutes, for example (the order the developers' guide suggests):
+# A session's 30 device minutes, for example (after 2026-12-21's, which shipped the Humanoid
+# expert; the guide's order: VDI on the GPU, the collapse, the rates):
 #   here:    git rev-parse --short HEAD > .commit
-#   call 1:  <the wheel install>; bash benchmarks/gpu_session.sh $OUT humanoid_ppo:300 vdi_rate:300
-#            (limit 600 s; carry [".whl", ".commit"], plus ".runs" once a run archive is kept)
-#   here:    tar xzf stage.tgz; keep experts/humanoid_ppo_run.tgz as .runs/humanoid_ppo_run.tgz
-#   calls 2, 3 on the warm machine: bash benchmarks/gpu_session.sh $OUT humanoid_ppo:330 (resumes;
-#            each call records and re-observes 20 demonstrations from the latest checkpoint)
-#   (PPO's budget + 120 s cap + about 2 minutes of recording must stay under the 600-s limit)
+#   call 1:  <the wheel install>; bash benchmarks/gpu_session.sh $OUT humanoid_vdi:520 vdi_grid_a:520
+#            (limit 600 s; carry [".whl", ".commit"]): the headline's GPU log and both VDI curves
+#   calls 2, 3 on the warm machine: the same (each resumes from ROOT/...; compiles are cached)
+#   then, in a later session: collapse:540 alone, chained; vdi_rate and env_rate (issue 24)
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
-JOBS=" humanoid_ppo collapse vdi_grid_a vdi_grid_b vdi_rate env_rate "
+JOBS=" humanoid_ppo humanoid_vdi collapse vdi_grid_a vdi_grid_b vdi_rate env_rate "
 for spec in "$@"; do  # every job checked before any starts
   name=${spec%%:*}; secs=${spec#*:}
   [[ $JOBS == *" $name "* ]] || {
@@ -60,6 +62,7 @@ collect() {  # the runners' metrics into stage, stage into OUT (atomically)
   for g in a b; do
     [ -f "$ROOT/vdi_$g/metrics.jsonl" ] && cp "$ROOT/vdi_$g/metrics.jsonl" "$stage/vdi_grid_${g}_metrics.jsonl"
   done
+  [ -f "$ROOT/humanoid_vdi/metrics.jsonl" ] && cp "$ROOT/humanoid_vdi/metrics.jsonl" "$stage/humanoid_vdi_metrics.jsonl"
   tar czf "$out/.stage.tgz" -C "$stage" . 2>/dev/null && mv "$out/.stage.tgz" "$out/stage.tgz"
 }
 
@@ -77,6 +80,9 @@ job() {  # NAME SECONDS
     collapse)
       WORK=$ROOT/vdx-collapse VARIANT_ARG=${SMOKE:+:smoke} SEEDS=$([ -n "$SMOKE" ] && echo 2 || echo 8) \
         bash benchmarks/fetch_push_collapse.sh "$stage/collapse" "$secs" her_preset her_clip49 ;;
+    humanoid_vdi)
+      budget "$secs" python3 -m vdx.run --config "$(cfg humanoid_vdi)" --workdir "$ROOT/humanoid_vdi" \
+        --config.num_seeds=3 --config.checkpoint_minutes=1.5 ;;
     vdi_grid_a|vdi_grid_b)
       [ "$name" = vdi_grid_a ] && grid='[0,0,0,1e-3,1e-3,1e-3,1e-2,1e-2,1e-2]' ||
         grid='[3e-3,3e-3,3e-3,3e-2,3e-2,3e-2,1e-1,1e-1,1e-1]'

@@ -9,10 +9,11 @@
 #       default tasks: halfcheetah:420:3 humanoid:480:3; TASK humanoid_ppo (or halfcheetah_ppo)
 #       trains with brax's PPO instead (vdx/brax_ppo.py; SEEDS ignored, PPO_ARGS passed on)
 #   env: WORK (default /root/vdx-experts; runs resume from WORK/TASK when called again on the
-#        same machine; RECORD_ARGS: more `vdx.demos record` flags of a PPO task, e.g.
-#        --env-kwargs {"integrator":null} (no spaces: word-split) to record an expert trained
-#        with PPO_ARGS --env-kwargs {"integrator":"euler"} on the model's RK4; a PPO task without one resumes from CARRIED/TASK_run.tgz, default
-#        .runs, the OUT_DIR/TASK_run.tgz of an earlier session), EPISODES (recorded per task, default 20), VARIANT (":smoke" for a CPU
+#        same machine; a PPO task without one resumes from CARRIED/TASK_run.tgz, default .runs,
+#        the OUT_DIR/TASK_run.tgz of an earlier session), EPISODES (recorded per task, default
+#        20), RECORD_ARGS (more `vdx.demos record` flags of a PPO task, e.g. --env-kwargs
+#        {"integrator":null}, no spaces since it is word-split, to record an expert trained with
+#        PPO_ARGS --env-kwargs {"integrator":"euler"} on the model's RK4), VARIANT (":smoke" for a CPU
 #        check of this script), EXTRA (more --config overrides for every run)
 #
 # Every run is cut by SIGINT at its budget: it keeps its latest checkpoint (one every

@@ -1,15 +1,18 @@
 """The expert demonstrations shipped in demos/ (issue 22): each validates against the env it names,
 meets its expert target on every trajectory, and its stored rewards are the standard reward of
-its recorded physics; the VDI config that names it selects its 50 states from it."""
+its recorded physics (Humanoid: its transitions are the model's RK4, not the Euler its expert
+trained on); the VDI config that names it selects its 50 states from it."""
 
 from __future__ import annotations
 
 import os
 
+import jax
 import numpy as np
 import pytest
 from conftest import REPO
 
+import envs
 from vdx import checks, cli, demofile
 from vdx.agents import imitation
 
@@ -57,3 +60,33 @@ def test_the_config_naming_a_shipped_file_selects_its_50_states(path):
     selected = imitation.load_demonstrations(config, env)  # the path resolved in the repository
     assert selected.states.shape[0] == 50
     assert selected.mean_return >= SHIPPED[path][2]
+
+
+def test_shipped_humanoid_transitions_are_the_model_rk4_physics_not_the_experts_euler():
+    """The Humanoid expert trained on `integrator="euler"` physics and was recorded on the model's
+    RK4 (demos/README.md): one step of the env the file names, from each 16th stored state with
+    the stored action, lands on the next stored state (qpos to 1e-3, median 3e-5 measured) with
+    the stored reward (to 2e-2; the contact cost is behind the constraint solve), while Euler's
+    step lands 100x further (median 5e-3) with rewards off by about 0.7. MuJoCo's C physics steps
+    it here (MJX's step to 1e-4, tests/test_locomotion.py), so nothing compiles for minutes."""
+    demos = demofile.load(os.path.join(REPO, "demos/humanoid_nonexploitable.npz"),
+                          check_env=False)
+    t = np.arange(0, 1000, 16)
+    qpos, qvel, actions = demos.qpos[0, t], demos.qvel[0, t], demos.actions[0, t]
+    errors = {}
+    for integrator in ("rk4", "euler"):
+        env = envs.make(demos.env_name, **demos.env_kwargs, physics="mujoco",
+                        integrator=integrator)
+
+        def one_step(qp, qv, a):
+            state = env.step(env.reset_to(qp, qv, jax.random.key(0)), a)
+            return (*env.physics(state), state.reward)
+
+        qp1, _, reward = jax.jit(jax.vmap(one_step))(qpos, qvel, actions)
+        errors[integrator] = (np.abs(np.asarray(qp1) - demos.qpos[0, t + 1]).max(axis=1),
+                              np.abs(np.asarray(reward) - demos.rewards[0, t]))
+    (rk4_qpos, rk4_reward), (euler_qpos, euler_reward) = errors["rk4"], errors["euler"]
+    assert rk4_qpos.max() < 1e-3 and rk4_reward.max() < 2e-2, (rk4_qpos.max(), rk4_reward.max())
+    assert np.median(euler_qpos) > 30 * np.median(rk4_qpos), (np.median(euler_qpos),
+                                                              np.median(rk4_qpos))
+    assert np.median(euler_reward) > 0.1, np.median(euler_reward)
