@@ -1,9 +1,9 @@
 """VDI on Humanoid-NonExploitable (43-D observation + the previous action) from one demonstrated
 trajectory: 50 pairs (s_{t+1}, a_t), no reward (the authors' settings:
-vdx/presets.py:locomotion_vdi; spec: ../shared/docs/vdi-spec.md). Needs
-demos/humanoid_nonexploitable.npz, an expert's recording (`python -m vdx.demos record --expert
-RUN_DIR --episodes 20 --out demos/humanoid_nonexploitable.npz`); the smoke variant uses a scripted
-200-step recording (demos/record_scripted.py), not an expert.
+vdx/presets.py:locomotion_vdi; spec: ../shared/docs/vdi-spec.md). Imitates
+demos/humanoid_nonexploitable.npz (shipped: 16 episodes of a brax PPO expert, returns 7835-7957;
+demos/README.md says how it was made); the smoke variant uses a scripted 200-step recording
+(demos/record_scripted.py), not an expert.
 
 python -m vdx.run --config experiments/humanoid_vdi.py[:smoke] [--config.num_seeds=3]
 Fallen steps: eval_fall_fraction (the env's fall penalty, per step of the evaluation episodes).
