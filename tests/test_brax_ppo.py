@@ -123,6 +123,11 @@ def test_demos_record_in_another_variant_of_the_run_env(tmp_path, capsys):
         errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
         assert len(errors) == 1 and message in errors[0], errors
         assert not os.path.exists(bad)
+    # with --physics as well, the error names both flags
+    assert demos.main(["record", "--expert", str(tmp_path), "--episodes", "1", "--out", bad,
+                       "--physics", "mjx", "--env-kwargs", '{"observation": "no_x_velocity"}']) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+    assert len(errors) == 1 and "--physics mjx with --env-kwargs" in errors[0], errors
 
 
 def test_train_init_from_takes_a_run_that_observes_and_acts_alike(tmp_path):

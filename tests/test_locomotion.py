@@ -234,6 +234,13 @@ def test_constraint_observation_spans_the_contact_forces():
                          ("Humanoid-NonExploitable", {}), ("HalfCheetah", {}),
                          ("Ant", {"include_cfrc_ext_in_observation": False})):
         assert envs.make(name, **kwargs).constraint_observation is None, name
+    # the span and the observation come from one list of parts, whose sizes are what is read
+    for name, kwargs in (("Humanoid", {}), ("Humanoid", {"include_cvel_in_observation": False}),
+                         ("Humanoid-NonExploitable", {}), ("Ant", {}),
+                         ("Ant", {"include_cfrc_ext_in_observation": False})):
+        env = envs.make(name, **kwargs)
+        observed = sum(size for _, size in env._observation_parts())
+        assert observed + env.action_size * env.previous_action == env.observation_size, name
 
 
 def test_action_ranges_and_scaling_onto_them():

@@ -332,17 +332,18 @@ def _record_command(args, log) -> str:
     else:
         config, env, policy_fn = load_policy(args.expert, args.seed_index)
         env_name, env_kwargs = config.env_name, dict(config.env_kwargs)
-    overrides, flag = {}, None
+    overrides, flags = {}, []  # flags: what the error lines name
     if args.physics is not None:
         if not hasattr(env, "physics_backend"):
             raise DemoError(f"--physics {args.physics}: env {env_name} has no physics setting; "
                             f"accepted: a run of a MuJoCo locomotion env")
         if env.physics_backend != args.physics:  # (mjx is the default: the file names none)
             overrides["physics"] = None if args.physics == "mjx" else args.physics
-        flag = f"--physics {args.physics}"
+        flags.append(f"--physics {args.physics}")
     if extra_kwargs is not None:
         overrides.update(extra_kwargs)
-        flag = f"--env-kwargs {args.env_kwargs}"
+        flags.append(f"--env-kwargs {args.env_kwargs}")
+    flag = " with ".join(flags)
     if overrides:  # the policy recorded in another variant of its env
         env_kwargs = {k: v for k, v in {**env_kwargs, **overrides}.items() if v is not None}
         try:

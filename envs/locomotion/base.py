@@ -423,6 +423,17 @@ class LocomotionEnv(Env):
 
 
 # ------------------------------------------------------------------------------------- tasks
+def _part_span(parts, name: str) -> tuple[int, int] | None:
+    """(start, stop) of the part called `name` in an observation of `parts` ((name, size) in
+    order), or None where it is not observed."""
+    start = 0
+    for part, size in parts:
+        if part == name:
+            return start, start + size
+        start += size
+    return None
+
+
 def _between(x, lo, hi, inclusive=False) -> jax.Array:
     if inclusive:
         return (x >= lo) & (x <= hi)
@@ -540,21 +551,25 @@ class Ant(LocomotionEnv):
     def needs_forward(self):
         return bool(self.settings["include_cfrc_ext_in_observation"])
 
+    def _observation_parts(self):
+        """(name, size) of the observation's parts in order: `_base_obs` reads them, and
+        `constraint_observation` locates cfrc_ext among them."""
+        parts = (("qpos[2:]", self.nq - 2), ("qvel", self.nv))
+        if self.needs_forward:
+            parts += (("cfrc_ext", 6 * (self.mj_model.nbody - 1)),)
+        return parts
+
     @property
     def constraint_observation(self):
-        if not self.needs_forward:
-            return None
-        start = self.nq - 2 + self.nv
-        return start, start + 6 * (self.mj_model.nbody - 1)
+        return _part_span(self._observation_parts(), "cfrc_ext")
 
     def _contact_forces(self, data):
         return jnp.clip(_field(data, "cfrc_ext"), *self.settings["contact_force_range"])
 
     def _base_obs(self, qpos, qvel, data):
-        parts = [qpos[2:], qvel]
-        if self.needs_forward:
-            parts.append(self._contact_forces(data)[1:].ravel())
-        return jnp.concatenate(parts)
+        read = {"qpos[2:]": lambda: qpos[2:], "qvel": lambda: qvel,
+                "cfrc_ext": lambda: self._contact_forces(data)[1:].ravel()}
+        return jnp.concatenate([read[name]() for name, _ in self._observation_parts()])
 
     def _xy(self, data):
         return data.xpos[self.settings["main_body"], :2]
@@ -617,30 +632,28 @@ class Humanoid(LocomotionEnv):
             s[f"include_{k}_in_observation"] for k in ("cinert", "cvel", "qfrc_actuator",
                                                        "cfrc_ext"))
 
+    def _observation_parts(self):
+        """(name, size) of the observation's parts in order: `_base_obs` reads them, and
+        `constraint_observation` locates cfrc_ext among them."""
+        s, bodies = self.settings, self.mj_model.nbody - 1
+        if s["observation"] == "no_xy":
+            return (("qpos[2:]", self.nq - 2), ("qvel[2:]", self.nv - 2))
+        optional = (("cinert", 10 * bodies), ("cvel", 6 * bodies),
+                    ("qfrc_actuator", self.nv - 6), ("cfrc_ext", 6 * bodies))
+        return (("qpos[2:]", self.nq - 2), ("qvel", self.nv)) + tuple(
+            (name, size) for name, size in optional if s[f"include_{name}_in_observation"])
+
     @property
     def constraint_observation(self):
-        s, bodies = self.settings, self.mj_model.nbody - 1
-        if s["observation"] != "gymnasium" or not s["include_cfrc_ext_in_observation"]:
-            return None
-        start = (self.nq - 2 + self.nv + 10 * bodies * s["include_cinert_in_observation"]
-                 + 6 * bodies * s["include_cvel_in_observation"]
-                 + (self.nv - 6) * s["include_qfrc_actuator_in_observation"])
-        return start, start + 6 * bodies
+        return _part_span(self._observation_parts(), "cfrc_ext")
 
     def _base_obs(self, qpos, qvel, data):
-        s = self.settings
-        if s["observation"] == "no_xy":
-            return jnp.concatenate([qpos[2:], qvel[2:]])
-        parts = [qpos[2:], qvel]
-        if s["include_cinert_in_observation"]:
-            parts.append(_field(data, "cinert")[1:].ravel())
-        if s["include_cvel_in_observation"]:
-            parts.append(data.cvel[1:].ravel())
-        if s["include_qfrc_actuator_in_observation"]:
-            parts.append(data.qfrc_actuator[6:])
-        if s["include_cfrc_ext_in_observation"]:
-            parts.append(_field(data, "cfrc_ext")[1:].ravel())
-        return jnp.concatenate(parts)
+        read = {"qpos[2:]": lambda: qpos[2:], "qvel[2:]": lambda: qvel[2:], "qvel": lambda: qvel,
+                "cinert": lambda: _field(data, "cinert")[1:].ravel(),
+                "cvel": lambda: data.cvel[1:].ravel(),
+                "qfrc_actuator": lambda: data.qfrc_actuator[6:],
+                "cfrc_ext": lambda: _field(data, "cfrc_ext")[1:].ravel()}
+        return jnp.concatenate([read[name]() for name, _ in self._observation_parts()])
 
     def _xy(self, data):
         mass = self.mjx_model.body_mass
