@@ -201,6 +201,13 @@ class LocomotionEnv(Env):
         forces, `cfrc_ext`), or None. Newton's few iterations start from the previous step's
         accelerations (warm start), so a recomputation from (qpos, qvel) alone reproduces these
         only to the solver's accuracy (vdx.demofile checks them more loosely)."""
+        parts = self._observation_parts()
+        return None if parts is None else _part_span(parts, "cfrc_ext")
+
+    def _observation_parts(self) -> tuple[tuple[str, int], ...] | None:
+        """(name, size) of the observation's parts in order, where a task reads its observation
+        by name (Ant, Humanoid); None where it does not, and none is read from the constraint
+        solve."""
         return None
 
     @property
@@ -559,10 +566,6 @@ class Ant(LocomotionEnv):
             parts += (("cfrc_ext", 6 * (self.mj_model.nbody - 1)),)
         return parts
 
-    @property
-    def constraint_observation(self):
-        return _part_span(self._observation_parts(), "cfrc_ext")
-
     def _contact_forces(self, data):
         return jnp.clip(_field(data, "cfrc_ext"), *self.settings["contact_force_range"])
 
@@ -642,10 +645,6 @@ class Humanoid(LocomotionEnv):
                     ("qfrc_actuator", self.nv - 6), ("cfrc_ext", 6 * bodies))
         return (("qpos[2:]", self.nq - 2), ("qvel", self.nv)) + tuple(
             (name, size) for name, size in optional if s[f"include_{name}_in_observation"])
-
-    @property
-    def constraint_observation(self):
-        return _part_span(self._observation_parts(), "cfrc_ext")
 
     def _base_obs(self, qpos, qvel, data):
         read = {"qpos[2:]": lambda: qpos[2:], "qvel[2:]": lambda: qvel[2:], "qvel": lambda: qvel,
