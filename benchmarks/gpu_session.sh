@@ -14,6 +14,7 @@
 #   collapse      FetchPush HER, 8 seeds, her_preset and her_clip49 (issue 23)
 #   humanoid_vdi  the headline command, `python -m vdx.run --config experiments/humanoid_vdi.py`,
 #                 with 3 seeds (issues 22 and 25; its console log and metrics come back)
+#   halfcheetah_vdi  the HalfCheetah VDI preset (vdi.actor_preactivation_l2 1e-3), 3 seeds (issue 25)
 #   vdi_grid_a, vdi_grid_b  the 9-seed HalfCheetah VDI actor_preactivation_l2 grids (issue 25;
 #                 grid a's first 3 seeds are the preset, the authors' l2 = 0)
 #   vdi_rate      HalfCheetah VDI updates/s at 3 seeds (issue 24): benchmarks/throughput.py
@@ -24,17 +25,20 @@
 # must finish, and keep the largest budget about 60 s under the call's limit.
 # env: ROOT (default /root), SMOKE=1 (smoke configs and tiny sizes: a CPU check of this script)
 #
-# A session's 30 device minutes, for example (after 2026-12-21's, which shipped the Humanoid
-# expert; the guide's order: VDI on the GPU, the collapse, the rates):
+# A session's 30 device minutes, for example (after 2026-12-24's, which trained the headline and
+# grid a to 120k updates: benchmarks/RESULTS.md, "First GPU runs"):
 #   here:    git rev-parse --short HEAD > .commit
-#   call 1:  <the wheel install>; bash benchmarks/gpu_session.sh $OUT humanoid_vdi:520 vdi_grid_a:520
-#            (limit 600 s; carry [".whl", ".commit"]): the headline's GPU log and both VDI curves
-#   calls 2, 3 on the warm machine: the same (each resumes from ROOT/...; compiles are cached)
-#   then, in a later session: collapse:540 alone, chained; vdi_rate and env_rate (issue 24)
+#   call 1:  <the wheel install>; bash benchmarks/gpu_session.sh $OUT collapse:520
+#            (limit 600 s; carry [".whl", ".commit"]): issue 23's first curves (two processes)
+#   calls 2, 3 on the warm machine: the same (each resumes from ROOT/...; compiles are cached).
+#            The machine's disk goes back with it, so nothing resumes in the next session.
+#   the session after: vdi_rate:300 alone (issue 24: HalfCheetah VDI at 3 seeds, compile_s), then
+#            halfcheetah_vdi:520 chained (issue 25; 1M updates fit one session only at >= 600
+#            updates/s per seed, the 9-seed grid ran at 150-270).
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
-JOBS=" humanoid_ppo humanoid_vdi collapse vdi_grid_a vdi_grid_b vdi_rate env_rate "
+JOBS=" humanoid_ppo humanoid_vdi halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_rate env_rate "
 for spec in "$@"; do  # every job checked before any starts
   name=${spec%%:*}; secs=${spec#*:}
   [[ $JOBS == *" $name "* ]] || {
@@ -62,7 +66,12 @@ collect() {  # the runners' metrics into stage, stage into OUT (atomically)
   for g in a b; do
     [ -f "$ROOT/vdi_$g/metrics.jsonl" ] && cp "$ROOT/vdi_$g/metrics.jsonl" "$stage/vdi_grid_${g}_metrics.jsonl"
   done
-  [ -f "$ROOT/humanoid_vdi/metrics.jsonl" ] && cp "$ROOT/humanoid_vdi/metrics.jsonl" "$stage/humanoid_vdi_metrics.jsonl"
+  for g in humanoid_vdi halfcheetah_vdi; do
+    [ -f "$ROOT/$g/metrics.jsonl" ] && cp "$ROOT/$g/metrics.jsonl" "$stage/${g}_metrics.jsonl"
+  done
+  for g in humanoid_vdi halfcheetah_vdi vdi_a vdi_b; do  # a run directory for vdx.plot: these two
+    [ -f "$ROOT/$g/config.json" ] && cp "$ROOT/$g/config.json" "$stage/${g}_config.json"
+  done
   tar czf "$out/.stage.tgz" -C "$stage" . 2>/dev/null && mv "$out/.stage.tgz" "$out/stage.tgz"
 }
 
@@ -82,6 +91,9 @@ job() {  # NAME SECONDS
         bash benchmarks/fetch_push_collapse.sh "$stage/collapse" "$secs" her_preset her_clip49 ;;
     humanoid_vdi)
       budget "$secs" python3 -m vdx.run --config "$(cfg humanoid_vdi)" --workdir "$ROOT/humanoid_vdi" \
+        --config.num_seeds=3 --config.checkpoint_minutes=1.5 ;;
+    halfcheetah_vdi)
+      budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" --workdir "$ROOT/halfcheetah_vdi" \
         --config.num_seeds=3 --config.checkpoint_minutes=1.5 ;;
     vdi_grid_a|vdi_grid_b)
       [ "$name" = vdi_grid_a ] && grid='[0,0,0,1e-3,1e-3,1e-3,1e-2,1e-2,1e-2]' ||

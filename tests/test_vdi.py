@@ -173,6 +173,10 @@ def test_locomotion_presets_use_the_authors_optimizer_and_initial_weights():
         c = locomotion_vdi(task)
         assert (c.optimizer, c.network_init) == ("rmsprop_torch", "torch"), task
         assert c.actor_output_init == "network_init", task
+    # the one departure from the authors' code settings: HalfCheetah's policy saturates at +-1
+    # without a pre-tanh penalty (benchmarks/RESULTS.md, "First GPU runs"); Humanoid keeps 0
+    assert locomotion_vdi("halfcheetah").vdi.actor_preactivation_l2 == 1e-3
+    assert locomotion_vdi("humanoid").vdi.actor_preactivation_l2 == 0.0
     for init in ("flax", "torch"):
         c = _pointmass_vdi(network_init=init)
         state = train.make_train(c).learner.init(tuple(jax.random.split(jax.random.key(0), 2)),

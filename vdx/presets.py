@@ -104,14 +104,18 @@ LOCOMOTION_VDI = {
         variant="states", critic_lr=3e-4, flow_lr=1e-5, flow_weight_decay=1e-5,
         temporal_smoothing=0.0, exploration_noise=0.3, exploration_decay_updates=250_000,
         actor_burnin=9_000, density_burnin=8_000, target_period=8_000, target_early_updates=0,
-        critic_output_bias=-1.0, updates=1_000_000),
+        critic_output_bias=-1.0, updates=1_000_000,
+        # not the authors' (0): with 0 the policy saturates every action at +-1 and stands still
+        # on 3 of 3 GPU seeds and 1 of 1 CPU seed; with 1e-3 it walks (0.53-0.63 of the
+        # demonstrations' return at 120k updates, 3 of 3; benchmarks/RESULTS.md, "First GPU runs")
+        actor_preactivation_l2=1e-3),
     "humanoid": dict(
         env_name="Humanoid-NonExploitable", demos="demos/humanoid_nonexploitable.npz",
         variant="states+previous_action", critic_lr=1e-4, flow_lr=2e-5,
         flow_weight_decay=1e-6, temporal_smoothing=0.98, exploration_noise=0.1,
         exploration_decay_updates=0, actor_burnin=8_000, density_burnin=5_000,
         target_period=50_000, target_early_updates=50_000, critic_output_bias=0.0,
-        updates=2_500_000),
+        updates=2_500_000, actor_preactivation_l2=0.0),  # the authors'; unmeasured with a penalty
 }
 
 
@@ -124,10 +128,10 @@ def locomotion_vdi(task: str) -> ml_collections.ConfigDict:
     (leaky ReLU, torch.nn.Linear's initial weights in every layer but the critics' last,
     output / 10), 5 coupling layers of 400-400, spatial smoothing 0.1, density factor 4, 10 env
     steps per update (100 envs step once per train step of 10 updates), evaluation every 20k
-    updates; HalfCheetah: critic lr
-    3e-4, flow lr 1e-5 (L2 1e-5), exploration 0.3 then 0.1 from update 250k, burn-in 9000 / 8000,
-    refresh every 8000, 1M updates; Humanoid: critic lr 1e-4, flow lr 2e-5 (L2 1e-6), temporal
-    smoothing 0.98, exploration 0.1, burn-in 8000 / 5000, refresh every 5000 until 50k then
+    updates; HalfCheetah: critic lr 3e-4, flow lr 1e-5 (L2 1e-5), exploration 0.3 then 0.1
+    from update 250k, burn-in 9000 / 8000, refresh every 8000, 1M updates, and, not the
+    authors', vdi.actor_preactivation_l2 1e-3; Humanoid: critic lr 1e-4, flow lr 2e-5 (L2
+    1e-6), temporal smoothing 0.98, exploration 0.1, burn-in 8000 / 5000, refresh every 5000 until 50k then
     every 50k, critic bias 0, 2.5M updates."""
     if task not in LOCOMOTION_VDI:
         raise ValueError(f"locomotion task={task!r}; accepted: {', '.join(LOCOMOTION_VDI)}")
@@ -175,6 +179,7 @@ def locomotion_vdi(task: str) -> ml_collections.ConfigDict:
     v.critic_output_bias = t["critic_output_bias"]
     v.exploration_decay_updates = t["exploration_decay_updates"]
     v.exploration_decay_noise = 0.1
+    v.actor_preactivation_l2 = t["actor_preactivation_l2"]
     v.normalization_rollouts = 10
     c.eval_every = 2_000  # train steps: 20k updates
     c.eval_episodes = 10
