@@ -69,7 +69,7 @@ collect() {  # the runners' metrics into stage, stage into OUT (atomically)
   for g in humanoid_vdi halfcheetah_vdi; do
     [ -f "$ROOT/$g/metrics.jsonl" ] && cp "$ROOT/$g/metrics.jsonl" "$stage/${g}_metrics.jsonl"
   done
-  for g in humanoid_vdi halfcheetah_vdi vdi_a vdi_b; do  # a run directory for vdx.plot: these two
+  for g in humanoid_vdi halfcheetah_vdi vdi_a vdi_b; do  # with the metrics, a run dir for vdx.plot
     [ -f "$ROOT/$g/config.json" ] && cp "$ROOT/$g/config.json" "$stage/${g}_config.json"
   done
   tar czf "$out/.stage.tgz" -C "$stage" . 2>/dev/null && mv "$out/.stage.tgz" "$out/stage.tgz"

@@ -131,8 +131,8 @@ def locomotion_vdi(task: str) -> ml_collections.ConfigDict:
     updates; HalfCheetah: critic lr 3e-4, flow lr 1e-5 (L2 1e-5), exploration 0.3 then 0.1
     from update 250k, burn-in 9000 / 8000, refresh every 8000, 1M updates, and, not the
     authors', vdi.actor_preactivation_l2 1e-3; Humanoid: critic lr 1e-4, flow lr 2e-5 (L2
-    1e-6), temporal smoothing 0.98, exploration 0.1, burn-in 8000 / 5000, refresh every 5000 until 50k then
-    every 50k, critic bias 0, 2.5M updates."""
+    1e-6), temporal smoothing 0.98, exploration 0.1, burn-in 8000 / 5000, refresh every 5000
+    until 50k then every 50k, critic bias 0, 2.5M updates."""
     if task not in LOCOMOTION_VDI:
         raise ValueError(f"locomotion task={task!r}; accepted: {', '.join(LOCOMOTION_VDI)}")
     t = LOCOMOTION_VDI[task]
