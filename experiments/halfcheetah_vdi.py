@@ -2,8 +2,8 @@
 actions, no reward (the authors' settings but one, vdi.actor_preactivation_l2 1e-3, without
 which the policy saturates: vdx/presets.py:locomotion_vdi; spec: ../shared/docs/vdi-spec.md).
 Needs demos/halfcheetah_nonexploitable.npz, a TD3 expert's recording (`python -m vdx.demos
-record --expert RUN_DIR --episodes 20 --out demos/halfcheetah_nonexploitable.npz`); the smoke variant uses a scripted 200-step recording
-(demos/record_scripted.py), not an expert.
+record --expert RUN_DIR --episodes 20 --out demos/halfcheetah_nonexploitable.npz`); the smoke
+variant uses a scripted 200-step recording (demos/record_scripted.py), not an expert.
 
 python -m vdx.run --config experiments/halfcheetah_vdi.py[:smoke] [--config.num_seeds=3]
 The paper's values instead of the code's: --config.optimizer=adam --config.vdi.critic_loss=squared
