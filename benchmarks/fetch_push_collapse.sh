@@ -8,14 +8,15 @@
 #   bash benchmarks/fetch_push_collapse.sh OUT_DIR SECONDS [VARIANT ...]
 #       default variants: her_preset her_lr2e-4 her_clip her_clip49 her_torch_init uvd_preset
 #       (also her_linear_clip)
-#   env: WORK (default /root/vdx-collapse), SEEDS (8), STEPS (train steps, default 4000 =
-#        256k env steps per seed at 64 envs), VARIANT_ARG (":smoke" for a CPU check), EXTRA
+#   env: WORK (default /root/vdx-collapse), SEEDS (8), STEPS (train steps, default 15625 =
+#        1M env steps per seed at 64 envs, issue 23's mark), VARIANT_ARG (":smoke" for a CPU
+#        check), EXTRA
 set -u
 out=${1:?OUT_DIR}; secs=${2:?SECONDS}; shift 2
 variants=("$@"); [ ${#variants[@]} -gt 0 ] || variants=(her_preset her_lr2e-4 her_clip her_clip49 her_torch_init uvd_preset)
 WORK=${WORK:-/root/vdx-collapse}
 SEEDS=${SEEDS:-8}
-STEPS=${STEPS:-4000}
+STEPS=${STEPS:-15625}
 VARIANT_ARG=${VARIANT_ARG:-}
 EXTRA=${EXTRA:-}
 export PYTHONUNBUFFERED=1 JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1 XLA_PYTHON_CLIENT_PREALLOCATE=false

@@ -88,6 +88,7 @@ job() {  # NAME SECONDS
         bash benchmarks/train_experts.sh "$stage/experts" "humanoid_ppo:$secs" ;;
     collapse)
       WORK=$ROOT/vdx-collapse VARIANT_ARG=${SMOKE:+:smoke} SEEDS=$([ -n "$SMOKE" ] && echo 2 || echo 8) \
+        STEPS=$([ -n "$SMOKE" ] && echo 20 || echo 15625) \
         bash benchmarks/fetch_push_collapse.sh "$stage/collapse" "$secs" her_preset her_clip49 ;;
     humanoid_vdi)
       budget "$secs" python3 -m vdx.run --config "$(cfg humanoid_vdi)" --workdir "$ROOT/humanoid_vdi" \
