@@ -17,7 +17,9 @@
 #   halfcheetah_vdi  the HalfCheetah VDI preset (vdi.actor_preactivation_l2 1e-3), 3 seeds (issue 25)
 #   vdi_grid_a, vdi_grid_b  the 9-seed HalfCheetah VDI actor_preactivation_l2 grids (issue 25;
 #                 grid a's first 3 seeds are the preset, the authors' l2 = 0)
-#   vdi_rate      HalfCheetah VDI updates/s at 3 seeds (issue 24): benchmarks/throughput.py
+#   vdi_rate      HalfCheetah VDI updates/s and cold compile_s at 3 seeds (issue 24):
+#                 benchmarks/throughput.py, with XLA's autotuning and without
+#                 (--xla_gpu_autotune_level=0), one after the other
 #   env_rate      locomotion env steps/s next to brax's (issue 24): benchmarks/env_throughput.py
 #
 # Lessons of the 2026-12-21 call (benchmarks/RESULTS.md, GPU ledger): five processes compiling at
@@ -28,13 +30,14 @@
 # A session's 30 device minutes, for example (after 2026-12-24's, which trained the headline and
 # grid a to 120k updates: benchmarks/RESULTS.md, "First GPU runs"):
 #   here:    git rev-parse --short HEAD > .commit
-#   call 1:  <the wheel install>; bash benchmarks/gpu_session.sh $OUT collapse:520
-#            (limit 600 s; carry [".whl", ".commit"]): issue 23's first curves (two processes)
-#   calls 2, 3 on the warm machine: the same (each resumes from ROOT/...; compiles are cached).
-#            The machine's disk goes back with it, so nothing resumes in the next session.
-#   the session after: vdi_rate:300 alone (issue 24: HalfCheetah VDI at 3 seeds, compile_s), then
-#            halfcheetah_vdi:520 chained (issue 25; 1M updates fit one session only at >= 600
-#            updates/s per seed, the 9-seed grid ran at 150-270).
+#   call 1:  <the wheel install>; bash benchmarks/gpu_session.sh $OUT vdi_rate:440 (limit 500 s;
+#            carry [".whl", ".commit"]): issue 24's 3-seed rate and whether autotuning is what
+#            makes the compiles take minutes
+#   calls 2, 3 on the warm machine: collapse:520 (issue 23's first curves; two processes; the
+#            second call resumes from ROOT/...). The machine's disk goes back with it, so
+#            nothing resumes in the next session.
+#   the session after: halfcheetah_vdi:520 chained (issue 25; 1M updates fit one session only
+#            at >= 600 updates/s per seed, the 9-seed grid ran at 150-270).
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
@@ -102,11 +105,16 @@ job() {  # NAME SECONDS
       budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" \
         --workdir "$ROOT/vdi_${name#vdi_grid_}" --config.num_seeds=9 \
         --config.sweep.actor_preactivation_l2="$grid" --config.checkpoint_minutes=1.5 ;;
-    vdi_rate)
+    vdi_rate)  # twice, one after the other, half the budget each: XLA's default autotuning,
+      # then none (compile time vs rate); no persistent cache, so compile_s is a cold compile
       if [ -n "$SMOKE" ]; then set -- --envs 4 --set updates_per_train_step=2 --chunk 2 --repeats 1
       else set -- --envs 100 --set updates_per_train_step=10 --chunk 200 --repeats 2; fi
-      budget "$secs" python3 benchmarks/throughput.py --config "$(cfg halfcheetah_vdi)" --seeds 3 \
-        "$@" --out "$stage/throughput_vdi_halfcheetah.json" ;;
+      local flags
+      for flags in "" "--xla_gpu_autotune_level=0"; do
+        XLA_FLAGS=$flags budget $((secs / 2)) env -u JAX_COMPILATION_CACHE_DIR python3 \
+          benchmarks/throughput.py --config "$(cfg halfcheetah_vdi)" --seeds 3 "$@" \
+          --out "$stage/throughput_vdi_halfcheetah.json" --append
+      done ;;
     env_rate)
       if [ -n "$SMOKE" ]; then set -- --envs HalfCheetah --batches 4 --steps 2 --no-latency
       else set -- --suite locomotion --batches 1 1024 8192; fi
