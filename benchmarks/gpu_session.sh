@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One device call: the named jobs side by side, each cut by SIGINT at its own budget (SIGKILL 30 s
-# later, so compile threads cannot hold the call), everything under ROOT/stage, which a collector
+# later, so compile threads cannot hold the call), each log line stamped with its UTC time (so
+# the phases' durations are read off the log), everything under ROOT/stage, which a collector
 # tars into OUT_DIR/stage.tgz every 60 s and once more at the end: what ran comes back even when
 # the call's limit cuts this script (the device brings back 8 files, so one archive).
 #
@@ -123,9 +124,15 @@ job() {  # NAME SECONDS
   esac
 }
 
+stamp() {  # each line of a job's log prefixed with the UTC time it came (phase durations)
+  local line
+  while IFS= read -r line; do printf '%(%H:%M:%S)T %s\n' -1 "$line"; done
+}
+
+export TZ=UTC
 pids=()
 for spec in "$@"; do
-  job "${spec%%:*}" "${spec#*:}" > "$stage/${spec%%:*}.log" 2>&1 &
+  job "${spec%%:*}" "${spec#*:}" 2>&1 | stamp > "$stage/${spec%%:*}.log" &
   pids+=($!)
 done
 ( while sleep 60; do collect; done ) > /dev/null 2>&1 &
