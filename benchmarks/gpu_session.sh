@@ -31,12 +31,13 @@
 # A session's 30 device minutes, for example (after 2026-12-24's, which trained the headline and
 # grid a to 120k updates: benchmarks/RESULTS.md, "First GPU runs"):
 #   here:    git rev-parse --short HEAD > .commit
-#   call 1:  <the wheel install>; bash benchmarks/gpu_session.sh $OUT vdi_rate:440 (limit 500 s;
+#   call 1:  <the wheel install>; bash benchmarks/gpu_session.sh $OUT vdi_rate:540 (limit 600 s;
 #            carry [".whl", ".commit"]): issue 24's 3-seed rate and whether autotuning is what
-#            makes the compiles take minutes
+#            makes the compiles take minutes (270 s each)
 #   calls 2, 3 on the warm machine: collapse:520 (issue 23's first curves; two processes; the
-#            second call resumes from ROOT/...). The machine's disk goes back with it, so
-#            nothing resumes in the next session.
+#            second call resumes from ROOT/...; shorten it to the time left: the machine's start
+#            took about 260 s of the 1,800 on 2026-12-24). The machine's disk goes back with
+#            it, so nothing resumes in the next session.
 #   the session after: halfcheetah_vdi:520 chained (issue 25; 1M updates fit one session only
 #            at >= 600 updates/s per seed, the 9-seed grid ran at 150-270).
 set -u
