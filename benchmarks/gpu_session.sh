@@ -66,16 +66,12 @@ export VDX_COMMIT=${VDX_COMMIT:-$(cat .commit 2>/dev/null || git rev-parse --sho
 echo "commit $VDX_COMMIT" >> "$stage/card.txt"
 echo "start $(date -u +%FT%TZ) jobs $*" >> "$stage/card.txt"
 
-collect() {  # the runners' metrics into stage, stage into OUT (atomically)
-  local g
-  for g in a b; do
-    [ -f "$ROOT/vdi_$g/metrics.jsonl" ] && cp "$ROOT/vdi_$g/metrics.jsonl" "$stage/vdi_grid_${g}_metrics.jsonl"
-  done
-  for g in humanoid_vdi halfcheetah_vdi; do
-    [ -f "$ROOT/$g/metrics.jsonl" ] && cp "$ROOT/$g/metrics.jsonl" "$stage/${g}_metrics.jsonl"
-  done
-  for g in humanoid_vdi halfcheetah_vdi vdi_a vdi_b; do  # with the metrics, a run dir for vdx.plot
-    [ -f "$ROOT/$g/config.json" ] && cp "$ROOT/$g/config.json" "$stage/${g}_config.json"
+collect() {  # the runners' metrics and configs (a run dir for vdx.plot) into stage, stage into
+  local run f  # OUT (atomically); each vdx.run job's workdir is ROOT/<job>
+  for run in humanoid_vdi halfcheetah_vdi vdi_grid_a vdi_grid_b; do
+    for f in metrics.jsonl config.json; do
+      [ -f "$ROOT/$run/$f" ] && cp "$ROOT/$run/$f" "$stage/${run}_$f"
+    done
   done
   tar czf "$out/.stage.tgz" -C "$stage" . 2>/dev/null && mv "$out/.stage.tgz" "$out/stage.tgz"
 }
@@ -93,7 +89,7 @@ job() {  # NAME SECONDS
         bash benchmarks/train_experts.sh "$stage/experts" "humanoid_ppo:$secs" ;;
     collapse)
       WORK=$ROOT/vdx-collapse VARIANT_ARG=${SMOKE:+:smoke} SEEDS=$([ -n "$SMOKE" ] && echo 2 || echo 8) \
-        STEPS=$([ -n "$SMOKE" ] && echo 20 || echo 15625) \
+        STEPS=${SMOKE:+20} \
         bash benchmarks/fetch_push_collapse.sh "$stage/collapse" "$secs" her_preset her_clip49 ;;
     humanoid_vdi)
       budget "$secs" python3 -m vdx.run --config "$(cfg humanoid_vdi)" --workdir "$ROOT/humanoid_vdi" \
@@ -105,7 +101,7 @@ job() {  # NAME SECONDS
       [ "$name" = vdi_grid_a ] && grid='[0,0,0,1e-3,1e-3,1e-3,1e-2,1e-2,1e-2]' ||
         grid='[3e-3,3e-3,3e-3,3e-2,3e-2,3e-2,1e-1,1e-1,1e-1]'
       budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" \
-        --workdir "$ROOT/vdi_${name#vdi_grid_}" --config.num_seeds=9 \
+        --workdir "$ROOT/$name" --config.num_seeds=9 \
         --config.sweep.actor_preactivation_l2="$grid" --config.checkpoint_minutes=1.5 ;;
     vdi_rate)  # twice, one after the other, half the budget each: XLA's default autotuning,
       # then none (compile time vs rate); no persistent cache, so compile_s is a cold compile
@@ -126,11 +122,10 @@ job() {  # NAME SECONDS
 }
 
 stamp() {  # each line of a job's log prefixed with the UTC time it came (phase durations)
-  local line
+  local line TZ=UTC
   while IFS= read -r line; do printf '%(%H:%M:%S)T %s\n' -1 "$line"; done
 }
 
-export TZ=UTC
 pids=()
 for spec in "$@"; do
   job "${spec%%:*}" "${spec#*:}" 2>&1 | stamp > "$stage/${spec%%:*}.log" &
