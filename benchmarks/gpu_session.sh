@@ -88,8 +88,10 @@ collect() {  # the runners' metrics and configs (a run dir for vdx.plot) into st
 cfg() { echo "experiments/$1.py${SMOKE:+:smoke}"; }
 budget() { timeout -s INT -k 30 "$@"; }
 
-# XLA's compile-time levers: no autotuning, LLVM modules compiled in parallel (issue 24)
-fast_flags="--xla_gpu_autotune_level=0 --xla_gpu_enable_llvm_module_compilation_parallelism=true"
+# XLA's compile-time lever left in jax 0.11's XLA: no autotuning (issue 24; its
+# --xla_gpu_enable_llvm_module_compilation_parallelism is an unknown flag there, fatal at start:
+# benchmarks/RESULTS.md, GPU ledger, 2026-12-24 05:56)
+fast_flags="--xla_gpu_autotune_level=0"
 # the 3-seed HalfCheetah VDI rate (vdi_rate, vdi_ls): the presets' 100 envs and 10 updates
 rate_cmd=(python3 benchmarks/throughput.py --config "$(cfg halfcheetah_vdi)" --seeds 3
           --out "$stage/throughput_vdi_halfcheetah.json" --append)
@@ -120,17 +122,16 @@ job() {  # NAME SECONDS
       budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" \
         --workdir "$ROOT/$name" --config.num_seeds=9 \
         --config.sweep.actor_preactivation_l2="$grid" --config.checkpoint_minutes=1.5 ;;
-    vdi_rate)  # three times, one after the other, a third of the budget each, no persistent
-      # cache (compile_s is a cold compile): XLA's compile-time levers (no autotuning, LLVM
-      # modules compiled in parallel), then those and CUDA graphs over the update loop and its
-      # conds (command buffers for WHILE and CONDITIONAL, off by default), then XLA's defaults
-      local flags graphs="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
-      for flags in "$fast_flags" "$fast_flags $graphs" ""; do
-        XLA_FLAGS=$flags budget $((secs / 3)) env -u JAX_COMPILATION_CACHE_DIR "${rate_cmd[@]}"
+    vdi_rate)  # twice, one after the other, half the budget each, no persistent cache
+      # (compile_s is a cold compile): no autotuning, then XLA's defaults. (Command buffers for
+      # WHILE and CONDITIONAL bought nothing: 547 against 544 updates/s per seed, RESULTS.md)
+      local flags
+      for flags in "$fast_flags" ""; do
+        XLA_FLAGS=$flags budget $((secs / 2)) env -u JAX_COMPILATION_CACHE_DIR "${rate_cmd[@]}"
       done ;;
     vdi_ls)  # HalfCheetah VDI at 3 seeds, MJX's line search of 8 steps (the env's default)
-      # and of 4, one process, under VDI_FLAGS (default: the compile levers of vdi_rate)
-      XLA_FLAGS=${VDI_FLAGS-$fast_flags} budget "$secs" env -u JAX_COMPILATION_CACHE_DIR \
+      # and of 4, one process, under VDI_FLAGS (default: XLA's defaults)
+      XLA_FLAGS=${VDI_FLAGS-} budget "$secs" env -u JAX_COMPILATION_CACHE_DIR \
         "${rate_cmd[@]}" --variant ls8 --variant ls4:env_kwargs.ls_iterations=4 ;;
     vdi_profile)  # where a VDI update's device time and kernels go, by named scope
       # (benchmarks/profile_step.py): HalfCheetah, then Humanoid, half the budget each
