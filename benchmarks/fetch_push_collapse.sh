@@ -6,17 +6,18 @@
 # q_max) and its console log.
 #
 #   bash benchmarks/fetch_push_collapse.sh OUT_DIR SECONDS [VARIANT ...]
-#       default variants: her_preset her_lr2e-4 her_clip her_clip49 her_torch_init uvd_preset
-#       (also her_linear_clip)
+#       default variants: her_preset her_lr2e-4 her_clip49 her_flax_init uvd_preset
+#       (also her_clip, her_linear_clip; her_torch_init, the preset since issue 23's fix)
 #   env: WORK (default /root/vdx-collapse), SEEDS (8), STEPS (train steps, default 15625 =
-#        1M env steps per seed at 64 envs, issue 23's mark), VARIANT_ARG (":smoke" for a CPU
-#        check), EXTRA
+#        1M env steps per seed at 64 envs, issue 23's mark), CKPT_MINUTES (1.5), VARIANT_ARG
+#        (":smoke" for a CPU check), EXTRA
 set -u
 out=${1:?OUT_DIR}; secs=${2:?SECONDS}; shift 2
-variants=("$@"); [ ${#variants[@]} -gt 0 ] || variants=(her_preset her_lr2e-4 her_clip her_clip49 her_torch_init uvd_preset)
+variants=("$@"); [ ${#variants[@]} -gt 0 ] || variants=(her_preset her_lr2e-4 her_clip49 her_flax_init uvd_preset)
 WORK=${WORK:-/root/vdx-collapse}
 SEEDS=${SEEDS:-8}
 STEPS=${STEPS:-15625}
+CKPT_MINUTES=${CKPT_MINUTES:-1.5}
 VARIANT_ARG=${VARIANT_ARG:-}
 EXTRA=${EXTRA:-}
 export PYTHONUNBUFFERED=1 JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
@@ -30,7 +31,8 @@ overrides() {  # VARIANT -> config file and overrides
     her_clip) echo "experiments/fetch_push_her.py --config.critic_target_clip=(-50.0,0.0)" ;;       # OpenAI HER
     her_clip49) echo "experiments/fetch_push_her.py --config.critic_target_clip=(-49.0,0.0)" ;;    # inside tanh's range
     her_linear_clip) echo "experiments/fetch_push_her.py --config.critic_output=linear --config.critic_target_clip=(-50.0,0.0)" ;;  # OpenAI HER's head
-    her_torch_init) echo "experiments/fetch_push_her.py --config.network_init=torch" ;;           # the authors' torch init
+    her_torch_init) echo "experiments/fetch_push_her.py --config.network_init=torch" ;;           # the authors' torch init (the preset's)
+    her_flax_init) echo "experiments/fetch_push_her.py --config.network_init=flax" ;;             # the preset before issue 23's fix
     uvd_preset) echo "experiments/fetch_push_uvd.py" ;;
     *) echo "unknown variant $1" >&2; return 1 ;;
   esac
@@ -44,9 +46,10 @@ run() {  # VARIANT
   # shellcheck disable=SC2086
   timeout -s INT -k 60 "$secs" python3 -m vdx.run --config "$cfg$VARIANT_ARG" --workdir "$WORK/$v" \
     --config.num_seeds="$SEEDS" --config.num_envs=64 --config.updates_per_train_step=64 \
-    --config.num_train_steps="$STEPS" --config.eval_every=250 --config.checkpoint_minutes=1.5 \
+    --config.num_train_steps="$STEPS" --config.eval_every=250 --config.checkpoint_minutes="$CKPT_MINUTES" \
     $rest $EXTRA >> "$log" 2>&1
-  echo "=== $(date -u +%FT%TZ) $v exit $?" >> "$log"
+  local rc=$?  # (read before the date's command substitution, which resets $?)
+  echo "=== $(date -u +%FT%TZ) $v exit $rc" >> "$log"
   [ -f "$WORK/$v/metrics.jsonl" ] && cp "$WORK/$v/metrics.jsonl" "$out/collapse_${v}_metrics.jsonl"
   tail -c 1000000 "$log" > "$out/collapse_${v}.log"
 }

@@ -12,19 +12,22 @@
 #                 resumes from .runs/humanoid_ppo_run.tgz (carry it: stage's experts/ holds the
 #                 one to keep); PPO_ARGS (default --timesteps 60000000 --num-evals 31). It may
 #                 overrun SECONDS by one evaluation interval (up to +120 s), then records demos.
-#   collapse      FetchPush HER, 8 seeds, her_preset and her_clip49 (issue 23)
+#   collapse      FetchPush variants side by side, 8 seeds each (issue 23), via
+#                 benchmarks/fetch_push_collapse.sh: COLLAPSE_VARIANTS (default "her_preset", the
+#                 preset after the fix; one process each, so one variant alone gets the card),
+#                 COLLAPSE_STEPS (train steps; default the script's 1M env steps per seed),
+#                 COLLAPSE_CKPT_MINUTES (default 1.5; a SIGINT saves at the chunk's end anyway)
 #   humanoid_vdi  the headline command, `python -m vdx.run --config experiments/humanoid_vdi.py`,
 #                 with 3 seeds (issues 22 and 25; its console log and metrics come back)
 #   halfcheetah_vdi  the HalfCheetah VDI preset (vdi.actor_preactivation_l2 1e-3), 3 seeds (issue 25)
 #   vdi_grid_a, vdi_grid_b  the 9-seed HalfCheetah VDI actor_preactivation_l2 grids (issue 25;
 #                 grid a's first 3 seeds are the preset, the authors' l2 = 0)
 #   vdi_rate      HalfCheetah VDI updates/s and cold compile_s at 3 seeds (issue 24):
-#                 benchmarks/throughput.py under three XLA_FLAGS, one after the other: no
-#                 autotuning and parallel LLVM compilation; those and command buffers (CUDA
-#                 graphs) for WHILE and CONDITIONAL; XLA's defaults
+#                 benchmarks/throughput.py twice, one after the other: no autotuning, then XLA's
+#                 defaults (command buffers for WHILE and CONDITIONAL bought nothing: RESULTS.md)
 #   vdi_ls        HalfCheetah VDI updates/s at 3 seeds with MJX's line search of 8 steps and of
 #                 4 (env_kwargs.ls_iterations; benchmarks/RESULTS.md, "... MJX's line search"), one
-#                 process, XLA_FLAGS from VDI_FLAGS (default vdi_rate's compile levers)
+#                 process, XLA_FLAGS from VDI_FLAGS (default XLA's defaults)
 #   vdi_profile   a VDI train chunk's kernels and device time by named scope, HalfCheetah then
 #                 Humanoid, 3 seeds (issue 24): benchmarks/profile_step.py
 #   env_rate      locomotion env steps/s next to brax's (issue 24): benchmarks/env_throughput.py
@@ -34,21 +37,17 @@
 # must finish, and keep the largest budget about 60 s under the call's limit.
 # env: ROOT (default /root), SMOKE=1 (smoke configs and tiny sizes: a CPU check of this script)
 #
-# A session's 30 device minutes, for example (after 2026-12-24's, which trained the headline and
-# grid a to 120k updates: benchmarks/RESULTS.md, "First GPU runs"):
+# A session's 30 device minutes, for example (after 2026-12-24 05:56's, which measured the
+# 3-seed VDI rate and ran the first FetchPush collapse curves: benchmarks/RESULTS.md, ledger):
 #   here:    git rev-parse --short HEAD > .commit
-#   call 1:  <the wheel install>; bash benchmarks/gpu_session.sh $OUT vdi_rate:540 (limit 600 s;
-#            carry [".whl", ".commit"]): issue 24's 3-seed rate and cold compile under XLA's
-#            compile levers, those plus CUDA graphs over loops and conds, and the defaults
-#            (180 s each; shorten to the time left)
-#   call 2 on the warm machine: VDI_FLAGS='<the best of call 1>' bash ... vdi_ls:540 (what 4
-#            line-search steps instead of 8 buy), or collapse:520 if the flags decided nothing
-#   calls 3, 4: collapse:520 (issue 23's first curves; two processes; the second call resumes
-#            from ROOT/...; shorten it to the time left: the machine's start took about 260 s
-#            of the 1,800 on 2026-12-24). The machine's disk goes back with it, so nothing
-#            resumes in the next session.
-#   then: halfcheetah_vdi:520 chained (issue 25; 1M updates fit one session only at >= 600
-#            updates/s per seed, the 9-seed grid ran at 150-270).
+#   calls 1-3 (limit 600 s each, carry [".whl", ".commit"], <the wheel install> first):
+#            COLLAPSE_CKPT_MINUTES=4 bash benchmarks/gpu_session.sh
+#            $OUT collapse:540, then the same command again on the warm machine, resuming from
+#            ROOT/vdx-collapse (issue 23: the Figure 2 preset after the fix, 8 seeds alone, to 1M
+#            env steps per seed; each call brings back the metrics so far, and the machine's disk
+#            goes back with it, so what does not finish in the session starts again in the next)
+#   next session: the same with COLLAPSE_VARIANTS=uvd_preset; then halfcheetah_vdi:540 chained
+#            (issue 25; 1M updates take 31 min at the 544 updates/s per seed measured)
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
@@ -107,9 +106,11 @@ job() {  # NAME SECONDS
       PPO_ARGS=$ppo_args WORK=$ROOT/vdx-experts EPISODES=$([ -n "$SMOKE" ] && echo 1 || echo 20) \
         bash benchmarks/train_experts.sh "$stage/experts" "humanoid_ppo:$secs" ;;
     collapse)
+      local variants
+      read -r -a variants <<< "${COLLAPSE_VARIANTS:-her_preset}"
       WORK=$ROOT/vdx-collapse VARIANT_ARG=${SMOKE:+:smoke} SEEDS=$([ -n "$SMOKE" ] && echo 2 || echo 8) \
-        STEPS=${SMOKE:+20} \
-        bash benchmarks/fetch_push_collapse.sh "$stage/collapse" "$secs" her_preset her_clip49 ;;
+        STEPS=${COLLAPSE_STEPS:-${SMOKE:+20}} CKPT_MINUTES=${COLLAPSE_CKPT_MINUTES:-1.5} \
+        bash benchmarks/fetch_push_collapse.sh "$stage/collapse" "$secs" "${variants[@]}" ;;
     humanoid_vdi)
       budget "$secs" python3 -m vdx.run --config "$(cfg humanoid_vdi)" --workdir "$ROOT/humanoid_vdi" \
         --config.num_seeds=3 --config.checkpoint_minutes=1.5 ;;

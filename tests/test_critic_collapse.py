@@ -1,5 +1,7 @@
 """Issue 23: the critic diagnostics (saturated fraction of a tanh head, Q's max) and the options
 measured against the FetchPush collapse: torch-style initial weights and the TD-target clip."""
+import types
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -133,3 +135,66 @@ def test_unclipped_bootstrapped_target_drives_the_tanh_head_into_saturation():
     assert saturated == 1.0 and clipped_saturated == 0.0
     # what is left of the gradient towards a reached goal's value: a thousandth or less
     assert grad_norm < 1e-3 * clipped_grad_norm
+
+
+# ------------------------------------------ what collapsed the GPU seeds: the first RMSprop step
+# torch's RMSprop starts from nu = 0 with no bias correction, so its first step is
+# lr g / sqrt(0.01 g^2) = 10 lr sign(g) on every weight at once. Summed over the 500-wide layers
+# of the Fetch critic, that moves the tanh head's pre-activation by about 7-8 with flax's lecun
+# init (the head is then at Q = -50 and past 8 on part of its inputs, with no gradient), and by
+# about 3 with torch's init, the authors' (benchmarks/RESULTS.md, "the first RMSprop step";
+# benchmarks/critic_overshoot.py measures it on FetchPush data).
+
+
+def _fetch_like_batch(key, size):
+    """(state, reward) of FetchPush-like HER batches: raw positions in metres (not centred, as
+    the env gives them), small velocities, 3 of 4 goals relabelled to the object's position."""
+    k = jax.random.split(key, 5)
+    uniform = lambda key: jax.random.uniform(key, (size, 3), minval=-1.0, maxval=1.0)
+    table, spread = jnp.array([1.34, 0.75, 0.42]), jnp.array([0.15, 0.15, 0.0])
+    grip = table + jnp.array([0.0, 0.0, 0.11]) + 0.1 * uniform(k[0])
+    obj = table + spread * uniform(k[1])
+    obs = jnp.concatenate([grip, obj, obj - grip, 0.02 * jax.random.normal(k[2], (size, 16))], -1)
+    goal = table + spread * uniform(k[3])
+    goal = jnp.where((jax.random.uniform(k[4], (size,)) < 0.75)[:, None], obj, goal)
+    reward = -(jnp.linalg.norm(goal - obj, axis=-1) > 0.05).astype(jnp.float32)
+    return td3.goal_state(obs, goal), reward
+
+
+def _first_updates(config, seed, updates):
+    """The Fetch critic trained alone (the actor burns in) on TD targets of fetch-like batches:
+    per update, the head's mean |pre-activation|, the fraction of Q values past 8 (no gradient)
+    and the saturated fraction."""
+    ac = td3.make_actor_critic(config, types.SimpleNamespace(action_size=4))
+    params = td3.init(ac, jax.random.fold_in(jax.random.key(1), seed), 28, 4, config.actor_lr,
+                      config.critic_lr)
+    action = jnp.zeros((config.batch_size, 4))
+
+    def body(p, x):
+        key, index = x
+        s, r = _fetch_like_batch(key, config.batch_size)
+        next_q = ac.q_values(p.target_critic, s, ac.policy(p.target_actor, s))
+        p, m = td3.update(ac, p, s, action, r + config.gamma * jnp.min(next_q, axis=0), index,
+                          jnp.bool_(False))
+        pre = jnp.abs(jnp.arctanh(jnp.clip(ac.q_values(p.critic, s, action) / 50, -1 + 1e-7,
+                                           1 - 1e-7)))
+        return p, (jnp.mean(pre), jnp.mean(pre >= 8.0), m["critic_saturation"])
+
+    keys = jax.random.split(jax.random.fold_in(jax.random.key(2), seed), updates)
+    return jax.lax.scan(body, params, (keys, jnp.arange(updates)))[1]
+
+
+def test_fetch_preset_critic_is_not_thrown_past_tanh_range_by_its_first_rmsprop_step():
+    preset = experiment("fetch_push_her")
+    assert (preset.optimizer, preset.critic_lr, preset.critic_hidden) == (
+        "rmsprop_torch", 8e-4, (500, 500))
+    flax_init = experiment("fetch_push_her")
+    flax_init.network_init = "flax"  # vdx's preset before issue 23
+    run = lambda c: [np.asarray(v) for v in jax.jit(jax.vmap(
+        lambda s: _first_updates(c, s, updates=20)))(jnp.arange(2))]
+    pre, dead, saturated = run(preset)
+    assert pre[:, 0].max() < 5.0, pre[:, 0]  # one step moves the head, but not out of range
+    assert dead.max() == 0.0 and saturated[:, -1].max() == 0.0, (dead.max(), saturated[:, -1])
+    pre, dead, saturated = run(flax_init)
+    assert pre[:, 0].min() > 6.5, pre[:, 0]  # the mechanism: one step throws it to Q = -50
+    assert dead.max(axis=1).min() > 0.0 and saturated[:, -1].min() >= 0.5, saturated[:, -1]

@@ -231,7 +231,8 @@ def fetch(task: str, learner: str) -> ml_collections.ConfigDict:
     small-goal Push) and 2e-4 (flow, weight decay 1e-5), reward factor 0.02 (0.1 on Slide and
     Slide+noise), an actor step every update after a 10k-update burn-in and the Polyak steps
     (tau 0.01) of the target actor and critics every second update, exploration sigma 0.1 around
-    the target actor, no target noise, 1k warm-up, 400-400 leaky-ReLU actor, 500-500 critics (the
+    the target actor, no target noise, 1k warm-up, torch's init of the actor's and critics'
+    layers (the actor's last N(0, 0.01)), 400-400 leaky-ReLU actor, 500-500 critics (the
     code; the paper's Table 1 says 400-400: --config.critic_hidden='(400, 400)'), 300-300
     coupling conditioners, HER relabelling p = 0.75 (1 - 1/her_k) with the authors' reward
     (`her.reward=future_achieved`; standard HER: `recomputed`), goal shuffling for UVD on Slide,
@@ -250,6 +251,11 @@ def fetch(task: str, learner: str) -> ml_collections.ConfigDict:
     c.uvd.reward_factor = reward_factor
     c.observation_normalizer = normalizer
     c.optimizer = "rmsprop_torch"
+    # torch.nn.Linear's default init, as the authors' QNetwork and PolicyNetwork (fetch_her.py,
+    # fetch.py; the actor's last layer stays N(0, 0.01)). With flax's, the first torch-RMSprop
+    # step (10 lr on every weight) throws the 50 tanh head to Q = -50, past float32 tanh's range,
+    # on 7 of 8 seeds (issue 23; docs/design.md, "The authors' Figure 2 protocol")
+    c.network_init = "torch"
     c.policy_delay, c.target_delay = 1, 2
     c.critic_hidden = (500, 500)
     c.her.relabel_probability = 1.0 - 1.0 / 4  # her_k = 4
