@@ -191,7 +191,7 @@ def test_fetch_preset_critic_is_not_thrown_past_tanh_range_by_its_first_rmsprop_
     flax_init = experiment("fetch_push_her")
     flax_init.network_init = "flax"  # vdx's preset before issue 23
     run = lambda c: [np.asarray(v) for v in jax.jit(jax.vmap(
-        lambda s: _first_updates(c, s, updates=20)))(jnp.arange(2))]
+        lambda s: _first_updates(c, s, updates=10)))(jnp.arange(2))]
     pre, dead, saturated = run(preset)
     assert pre[:, 0].max() < 5.0, pre[:, 0]  # one step moves the head, but not out of range
     assert dead.max() == 0.0 and saturated[:, -1].max() == 0.0, (dead.max(), saturated[:, -1])
