@@ -26,7 +26,7 @@ import numpy as np
 
 import envs
 from vdx import presets
-from vdx.agents import td3
+from vdx.agents import her, td3
 
 DEAD_PREACTIVATION = 8.0  # float32 tanh rounds to +-1 here: its gradient is exactly 0
 
@@ -58,9 +58,9 @@ def her_batch(env, data, key, size: int):
     t = jax.random.randint(kt, (size,), 0, steps)
     e = jax.random.randint(ke, (size,), 0, num_envs)
     future = next_achieved[t + jax.random.randint(kj, (size,), 0, steps - t), e]
-    g = jnp.where((jax.random.uniform(kr, (size,)) < 0.75)[:, None], future, goal[t, e])
-    return (td3.goal_state(obs[t, e], g), action[t, e], td3.goal_state(next_obs[t, e], g),
-            env.compute_reward(future, g))
+    g = her.relabel(kr, goal[t, e], future, 0.75)
+    reward = her.relabelled_reward(env, "future_achieved", next_achieved[t, e], future, g)
+    return (td3.goal_state(obs[t, e], g), action[t, e], td3.goal_state(next_obs[t, e], g), reward)
 
 
 def critic_alone(env, data, network_init: str, lr: float, seed: jax.Array, updates: int):
