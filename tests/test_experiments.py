@@ -21,10 +21,15 @@ def _env_name(path: str) -> str:
     return cli.parse_args(["--config", os.path.join(REPO, path)])[0].env_name
 
 
-# Locomotion smoke runs beyond one per env family also run outside the CI command (the suite's
-# 30-minute budget on 2 cores): halfcheetah_vdi trains in CI; the td3 expert, bc and gail configs
-# on HalfCheetah run with -m heavy (their learners are trained in CI on the point mass).
-HEAVY_SMOKE = ("halfcheetah_bc.py", "halfcheetah_expert.py", "halfcheetah_gail.py")
+# Smoke runs that repeat a code path the CI command already trains run outside it (the suite's
+# 30-minute budget on 2 cores; -m heavy runs them): halfcheetah_vdi trains in CI; the td3 expert,
+# bc and gail configs on HalfCheetah (their learners are trained in CI on the point mass); and the
+# Fetch variants that differ from fetch_push_* and fetch_slide_* only in env_kwargs (small goal,
+# action noise), which test_config_loads_and_validates still builds (the 12 Fetch smoke runs took
+# about 1,100 s of the suite on this 2-core machine, 2026-12-24).
+HEAVY_SMOKE = ("halfcheetah_bc.py", "halfcheetah_expert.py", "halfcheetah_gail.py",
+               *(f"fetch_{task}_{learner}.py" for task in ("push_small_goal", "slide_noise")
+                 for learner in ("her", "td3", "uvd")))
 
 
 def _smoke_marks(path: str) -> list:
