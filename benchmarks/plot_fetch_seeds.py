@@ -1,7 +1,8 @@
 """Per-seed FetchPush curves of the critic-collapse comparison (issue 23): success at the final
 step against env steps per seed, one panel per (learner, variant) run, each seed's line marked
 where its critic is collapsed (Q's max at or below -49, or more than half of the tanh heads'
-Q values saturated); writes the rows of benchmarks/results/fetch_push_seeds.json (the record
+Q values saturated) or over-estimating (the batch's mean Q above 0, above every return a reward
+in [-1, 0] allows); writes the rows of benchmarks/results/fetch_push_seeds.json (the record
 nearest below MARK env steps per seed, or the last one where the run is shorter: `env_steps`
 says which) and prints a markdown table per run.
 
@@ -23,8 +24,8 @@ METRIC = "eval_success_final"
 
 
 def seed_curves(path: str) -> dict:
-    """env_steps, success (per seed), q_max and critic_saturation (per seed; None where the
-    learner does not log them) of every evaluation record after training began."""
+    """env_steps, success (per seed), q_max, q_mean and critic_saturation (per seed; None where
+    the learner does not log them) of every evaluation record after training began."""
     rows = [json.loads(line) for line in open(path) if line.strip()]
     rows = [r for r in rows if f"{METRIC}/seeds" in r]
     trained = [r for r in rows if "q_max/seeds" in r or r["step"] > 0]
@@ -33,6 +34,7 @@ def seed_curves(path: str) -> dict:
     return {"env_steps": [r["env_steps"] for r in rows],
             "success": [[r[f"{METRIC}/seeds"][i] for r in rows] for i in range(n)],
             "q_max": [[col(r, "q_max", i) for r in trained] for i in range(n)],
+            "q_mean": [[col(r, "q_mean", i) for r in trained] for i in range(n)],
             "saturation": [[col(r, "critic_saturation", i) for r in trained] for i in range(n)],
             "trained_steps": [r["env_steps"] for r in trained]}
 
@@ -42,6 +44,20 @@ def collapsed(q_max, saturation) -> bool:
     q = q_max[-1] if q_max else None
     s = saturation[-1] if saturation else None
     return (q is not None and q <= -49.0) or (s is not None and s > 0.5)
+
+
+def over_estimating(q_mean) -> bool:
+    """The last record's critic: the batch's mean Q above 0, which no reward in [-1, 0] allows
+    (issue 23's second failure: the actor pinned at the action bounds, Q about +16)."""
+    q = q_mean[-1] if q_mean else None
+    return q is not None and q > 0.0
+
+
+def critic_state(c: dict, seed: int) -> str:
+    """"collapsed", "over-estimating" or "" for the last record of `seed`."""
+    if collapsed(c["q_max"][seed], c["saturation"][seed]):
+        return "collapsed"
+    return "over-estimating" if over_estimating(c["q_mean"][seed]) else ""
 
 
 def rows_at(label: str, c: dict, mark: int) -> list[dict]:
@@ -72,9 +88,10 @@ def main(argv=None) -> None:
     rows = []
     for ax, (label, c) in zip(axes[0], runs):
         for seed, success in enumerate(c["success"]):
-            dead = collapsed(c["q_max"][seed], c["saturation"][seed])
-            ax.plot(c["env_steps"], success, lw=1, ls="--" if dead else "-",
-                    label=f"seed {seed}" + (" (collapsed)" if dead else ""))
+            state = critic_state(c, seed)
+            ax.plot(c["env_steps"], success, lw=1,
+                    ls={"collapsed": "--", "over-estimating": ":"}.get(state, "-"),
+                    label=f"seed {seed}" + (f" ({state})" if state else ""))
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("env steps per seed")
         ax.set_ylim(-0.02, 1.02)
@@ -82,16 +99,17 @@ def main(argv=None) -> None:
         ax.legend(fontsize=6)
         rows += rows_at(label, c, args.mark)
         finals = [s[-1] for s in c["success"]]
-        qs = [q[-1] for q in c["q_max"]]
-        sats = [s[-1] for s in c["saturation"]]
+        qs = [q[-1] if q else None for q in c["q_max"]]
+        q_means = [q[-1] if q else None for q in c["q_mean"]]
+        sats = [s[-1] if s else None for s in c["saturation"]]
         print(f"\n{label}: {c['env_steps'][-1]} env steps per seed, "
               f"{sum(f >= 0.9 for f in finals)} of {len(finals)} seeds >= 0.9")
-        print("| seed | success_final | q_max | critic_saturation | collapsed |")
-        print("|---|---|---|---|---|")
-        for seed, (f, q, s) in enumerate(zip(finals, qs, sats)):
+        print("| seed | success_final | q_mean | q_max | critic_saturation | critic |")
+        print("|---|---|---|---|---|---|")
+        for seed, (f, qm, q, s) in enumerate(zip(finals, q_means, qs, sats)):
             fmt = lambda v: "-" if v is None else f"{v:.3g}"
-            print(f"| {seed} | {fmt(f)} | {fmt(q)} | {fmt(s)} | "
-                  f"{'yes' if collapsed(c['q_max'][seed], c['saturation'][seed]) else 'no'} |")
+            print(f"| {seed} | {fmt(f)} | {fmt(qm)} | {fmt(q)} | {fmt(s)} | "
+                  f"{critic_state(c, seed) or 'ok'} |")
     axes[0][0].set_ylabel("success at the final step")
     fig.tight_layout()
     fig.savefig(args.out, dpi=120)

@@ -68,14 +68,15 @@ def test_imitation_learners_name_the_scopes_a_profile_attributes(learner, scopes
     assert scopes <= found, scopes - found
 
 
-def test_fetch_seed_rows_take_the_record_at_the_mark_and_flag_collapsed_critics(tmp_path):
-    recs = [{"step": 0, "env_steps": 0, "eval_success_final/seeds": [0.0, 0.0]}]
-    for step, success, q_max, sat in ((1, [0.2, 0.0], [-3.0, -49.5], [0.0, 0.9]),
-                                      (2, [0.95, 0.0], [-2.0, -49.9], [0.0, 1.0]),
-                                      (3, [1.0, 0.0], [-1.0, -50.0], [0.0, 1.0])):
+def test_fetch_seed_rows_take_the_record_at_the_mark_and_flag_collapsed_and_over_estimating_critics(tmp_path):
+    recs = [{"step": 0, "env_steps": 0, "eval_success_final/seeds": [0.0, 0.0, 0.0]}]
+    for step, success, q_max, q_mean, sat in (
+            (1, [0.2, 0.0, 0.0], [-3.0, -49.5, 30.0], [-5.0, -49.9, 20.0], [0.0, 0.9, 0.0]),
+            (2, [0.95, 0.0, 0.0], [-2.0, -49.9, 45.0], [-4.0, -50.0, 17.0], [0.0, 1.0, 0.1]),
+            (3, [1.0, 0.0, 0.0], [-1.0, -50.0, 47.0], [-3.0, -50.0, 16.0], [0.0, 1.0, 0.1])):
         recs.append({"step": step, "env_steps": step * 500_000,
                      "eval_success_final/seeds": success, "q_max/seeds": q_max,
-                     "critic_saturation/seeds": sat})
+                     "q_mean/seeds": q_mean, "critic_saturation/seeds": sat})
     path = tmp_path / "metrics.jsonl"
     path.write_text("".join(json.dumps(r) + "\n" for r in recs))
     out = tmp_path / "rows.json"
@@ -84,10 +85,11 @@ def test_fetch_seed_rows_take_the_record_at_the_mark_and_flag_collapsed_critics(
     rows = json.loads(out.read_text())["rows"]
     assert [(r["learner"], r["variant"], r["seed"], r["env_steps"], r["success_final"])
             for r in rows] == [("her", "preset", 0, 1_000_000, 0.95),
-                               ("her", "preset", 1, 1_000_000, 0.0)]
+                               ("her", "preset", 1, 1_000_000, 0.0),
+                               ("her", "preset", 2, 1_000_000, 0.0)]
     c = plot_fetch_seeds.seed_curves(str(path))
-    assert not plot_fetch_seeds.collapsed(c["q_max"][0], c["saturation"][0])
-    assert plot_fetch_seeds.collapsed(c["q_max"][1], c["saturation"][1])
+    assert [plot_fetch_seeds.critic_state(c, seed) for seed in range(3)] == [
+        "", "collapsed", "over-estimating"]
     assert (tmp_path / "p.png").stat().st_size > 0
 
 
