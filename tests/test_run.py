@@ -152,11 +152,15 @@ def test_resume_matches_uninterrupted(full_run, tiny, tmp_path, monkeypatch, cap
     assert resumed[-1]["wall_seconds"] >= resumed[2]["wall_seconds"]
 
 
-def test_ctrl_c_during_a_chunk_keeps_the_chunk(full_run, tiny, tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("sent", [1, 2], ids=["once", "twice_at_once"])
+def test_ctrl_c_during_a_chunk_keeps_the_chunk(full_run, tiny, tmp_path, monkeypatch, capsys,
+                                               sent):
     """A SIGINT that comes while the 3rd chunk runs (checkpoint_every=100: no save due before the
     end) lets the chunk end, evaluates it and saves a checkpoint of its step, then stops with 130
     naming that checkpoint; the same command resumes from it and the metrics equal the
-    uninterrupted run's, line for line (the chunk waited for is not thrown away)."""
+    uninterrupted run's, line for line (the chunk waited for is not thrown away). The same when
+    the signal comes twice at once, as GNU timeout sends it (to the process, then its group):
+    that is one stop request, not the second Ctrl-C that ends the process now."""
     import signal
     _, full_dir = full_run
     workdir = str(tmp_path / "stopped")
@@ -172,7 +176,8 @@ def test_ctrl_c_during_a_chunk_keeps_the_chunk(full_run, tiny, tmp_path, monkeyp
         def chunk(state):
             calls["n"] += 1
             if calls["n"] == 3:
-                os.kill(os.getpid(), signal.SIGINT)  # the guard's handler: no KeyboardInterrupt
+                for _ in range(sent):  # the guard's handler: no KeyboardInterrupt
+                    os.kill(os.getpid(), signal.SIGINT)
             return fn(state)
         return chunk
 

@@ -13,7 +13,9 @@ interrupted-at-step line. A train chunk with its evaluation and checkpoint is a
 (minutes on a CPU), so the first signal prints `notice()` at once and sets `stop_requested`, which
 the loop reads when the block's work is done (it saves a checkpoint of that step and stops, so the
 chunk waited for is kept); a second one ends the process at once, like a signal in a native
-phase."""
+phase. Signals within `SAME_SIGNAL_S` of the first count as that one: GNU `timeout` sends its
+signal twice, to the process and to its process group, and a multi-threaded process (XLA's)
+takes both (benchmarks/RESULTS.md, GPU ledger 2026-12-24 11:15: the chunk in progress was lost)."""
 
 from __future__ import annotations
 
@@ -22,10 +24,12 @@ import os
 import signal
 import sys
 import threading
+import time
 
 EXIT_INTERRUPTED = 130
 SIGNALS = tuple(s for s in (getattr(signal, "SIGINT", None), getattr(signal, "SIGTERM", None))
                 if s is not None)
+SAME_SIGNAL_S = 0.5  # a second signal sooner than this after the first is the first one again
 
 
 class Guard:
@@ -38,7 +42,8 @@ class Guard:
         self.on_exit: list = []  # callables run (in order, errors ignored) before exiting
         self.phase: str | None = None
         self._deferred = None  # (notice callable, phase) of a deferred block
-        self._deferred_signals = 0
+        self._deferred_signals = 0  # signals of the deferred block, those within SAME_SIGNAL_S as one
+        self._first_signal_at = 0.0  # time.monotonic() of the deferred block's first signal
         self.stop_requested = False  # a signal came during a deferred block
         self._lock = threading.Lock()
         self._saved = None
@@ -79,7 +84,8 @@ class Guard:
         that ended meanwhile counts; "" prints nothing; `again` is how to send the second one:
         "Ctrl-C" after a SIGINT, "SIGTERM" after a SIGTERM) and sets `stop_requested`, for the
         caller to read after the block (no KeyboardInterrupt: the block's work is kept); a second
-        one ends the process at once with `message(phase)` and status 130."""
+        one (`SAME_SIGNAL_S` or more later) ends the process at once with `message(phase)` and
+        status 130."""
         before = self._deferred
         self._deferred, self._deferred_signals = (notice, phase), 0
         try:
@@ -106,6 +112,9 @@ class Guard:
                 if signals and phase is not None:
                     self._exit(phase)
                 elif signals and deferred is not None:
+                    now = time.monotonic()
+                    if self._deferred_signals and now - self._first_signal_at < SAME_SIGNAL_S:
+                        continue  # the first signal sent again (GNU timeout: process and group)
                     notice, deferred_phase = deferred
                     self.stop_requested = True
                     first = next(b for b in data if b in SIGNALS)
@@ -113,7 +122,9 @@ class Guard:
                     line = notice(again) if self._deferred_signals == 0 else ""
                     if line:
                         os.write(2, (line + "\n").encode())
-                    self._deferred_signals += signals
+                    if self._deferred_signals == 0:
+                        self._first_signal_at = now
+                    self._deferred_signals += 1
                     if self._deferred_signals >= 2:
                         self._exit(deferred_phase)
         finally:
