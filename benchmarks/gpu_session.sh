@@ -37,16 +37,20 @@
 # must finish, and keep the largest budget about 60 s under the call's limit.
 # env: ROOT (default /root), SMOKE=1 (smoke configs and tiny sizes: a CPU check of this script)
 #
-# A session's 30 device minutes, for example (after 2026-12-24 05:56's, which measured the
-# 3-seed VDI rate and ran the first FetchPush collapse curves: benchmarks/RESULTS.md, ledger):
+# A session's 30 device minutes, for example (after 2026-12-24 10:15's, which ran the fixed
+# FetchPush HER preset to 400k env steps: 5 of 8 seeds learn, 3 over-estimate at lr 8e-4;
+# benchmarks/RESULTS.md, "The fixed preset on the GPU"):
 #   here:    git rev-parse --short HEAD > .commit
 #   calls 1-3 (limit 600 s each, carry [".whl", ".commit"], <the wheel install> first):
-#            COLLAPSE_CKPT_MINUTES=4 bash benchmarks/gpu_session.sh
-#            $OUT collapse:540, then the same command again on the warm machine, resuming from
-#            ROOT/vdx-collapse (issue 23: the Figure 2 preset after the fix, 8 seeds alone, to 1M
-#            env steps per seed; each call brings back the metrics so far, and the machine's disk
-#            goes back with it, so what does not finish in the session starts again in the next)
-#   next session: the same with COLLAPSE_VARIANTS=uvd_preset; then halfcheetah_vdi:540 chained
+#            COLLAPSE_VARIANTS="her_lr2e-4 uvd_preset" COLLAPSE_CKPT_MINUTES=4 bash
+#            benchmarks/gpu_session.sh $OUT collapse:540, then the same command again on the warm
+#            machine, resuming from ROOT/vdx-collapse (issue 23: the paper's 2e-4 for HER, and UVD
+#            at the preset, 8 seeds each, side by side: about 300k env steps per seed in a
+#            session, enough to see seeds stick; 1M env steps of one variant alone take 25.5 min
+#            at the 653 updates/s per seed measured, so a full run needs a session whose machine
+#            comes at the first try; the machine's disk goes back with it, so a run does not
+#            carry over to the next session)
+#   then:    the 1M runs of the presets chosen, one per session; halfcheetah_vdi:540 chained
 #            (issue 25; 1M updates take 31 min at the 544 updates/s per seed measured)
 set -u
 out=${1:?OUT_DIR}; shift
