@@ -113,12 +113,15 @@ def test_ctrl_c_during_a_train_chunk_says_at_once_that_it_stops_when_the_chunk_e
 
 
 def test_a_second_ctrl_c_during_a_train_chunk_stops_at_once_with_status_130():
-    """A second SIGINT ends the process at once (the chunk would run for minutes) with status 130
-    and the interrupted line naming the phase."""
+    """A second SIGINT (as a person's second Ctrl-C, not sooner than `SAME_SIGNAL_S` after the
+    first: one sooner is the first again, as GNU timeout sends it) ends the process at once (the
+    chunk would run for minutes) with status 130 and the interrupted line naming the phase."""
+    from vdx import interrupt
     proc = _chunk(1_000_000)  # many minutes
     try:
         proc.send_signal(signal.SIGINT)
         assert proc.stderr.readline() == "vdx.run: stopping when the chunk ends; Ctrl-C again\n"
+        time.sleep(interrupt.SAME_SIGNAL_S + 0.25)
         t0 = time.time()
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)

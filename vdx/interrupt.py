@@ -15,7 +15,7 @@ the loop reads when the block's work is done (it saves a checkpoint of that step
 chunk waited for is kept); a second one ends the process at once, like a signal in a native
 phase. Signals within `SAME_SIGNAL_S` of the first count as that one: GNU `timeout` sends its
 signal twice, to the process and to its process group, and a multi-threaded process (XLA's)
-takes both (benchmarks/RESULTS.md, GPU ledger 2026-12-24 11:15: the chunk in progress was lost)."""
+takes both (benchmarks/RESULTS.md, GPU ledger 2026-12-24 10:15-11:31: the chunk in progress was lost)."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ import time
 EXIT_INTERRUPTED = 130
 SIGNALS = tuple(s for s in (getattr(signal, "SIGINT", None), getattr(signal, "SIGTERM", None))
                 if s is not None)
-SAME_SIGNAL_S = 0.5  # a second signal sooner than this after the first is the first one again
+SAME_SIGNAL_S = 0.25  # a second signal sooner than this after the first is the first one again
 
 
 class Guard:
