@@ -107,23 +107,23 @@ class Guard:
                 data = os.read(read, 64)
                 if not data:
                     return
-                signals = sum(b in SIGNALS for b in data)
+                signalled = any(b in SIGNALS for b in data)  # one read is one signal
                 phase, deferred = self.phase, self._deferred
-                if signals and phase is not None:
+                if signalled and phase is not None:
                     self._exit(phase)
-                elif signals and deferred is not None:
-                    now = time.monotonic()
-                    if self._deferred_signals and now - self._first_signal_at < SAME_SIGNAL_S:
-                        continue  # the first signal sent again (GNU timeout: process and group)
+                elif signalled and deferred is not None:
                     notice, deferred_phase = deferred
-                    self.stop_requested = True
-                    first = next(b for b in data if b in SIGNALS)
-                    again = "Ctrl-C" if first == getattr(signal, "SIGINT", None) else "SIGTERM"
-                    line = notice(again) if self._deferred_signals == 0 else ""
-                    if line:
-                        os.write(2, (line + "\n").encode())
+                    now = time.monotonic()
                     if self._deferred_signals == 0:
                         self._first_signal_at = now
+                        self.stop_requested = True
+                        first = next(b for b in data if b in SIGNALS)
+                        again = "Ctrl-C" if first == getattr(signal, "SIGINT", None) else "SIGTERM"
+                        line = notice(again)
+                        if line:
+                            os.write(2, (line + "\n").encode())
+                    elif now - self._first_signal_at < SAME_SIGNAL_S:
+                        continue  # the first signal sent again (GNU timeout: process and group)
                     self._deferred_signals += 1
                     if self._deferred_signals >= 2:
                         self._exit(deferred_phase)
