@@ -6,14 +6,15 @@
 # q_max) and its console log.
 #
 #   bash benchmarks/fetch_push_collapse.sh OUT_DIR SECONDS [VARIANT ...]
-#       default variants: her_preset her_lr2e-4 her_clip49 her_flax_init uvd_preset
-#       (also her_clip, her_linear_clip; her_torch_init, the preset since issue 23's fix)
+#       default variants: her_preset her_lr8e-4 her_clip49 her_flax_init uvd_preset
+#       (also her_clip, her_linear_clip; her_torch_init and her_lr2e-4, the preset's since issue
+#       23's fixes: torch's init, then the paper's 2e-4 for TD3 and HER)
 #   env: WORK (default /root/vdx-collapse), SEEDS (8), STEPS (train steps, default 15625 =
 #        1M env steps per seed at 64 envs, issue 23's mark), CKPT_MINUTES (1.5), VARIANT_ARG
 #        (":smoke" for a CPU check), EXTRA
 set -u
 out=${1:?OUT_DIR}; secs=${2:?SECONDS}; shift 2
-variants=("$@"); [ ${#variants[@]} -gt 0 ] || variants=(her_preset her_lr2e-4 her_clip49 her_flax_init uvd_preset)
+variants=("$@"); [ ${#variants[@]} -gt 0 ] || variants=(her_preset her_lr8e-4 her_clip49 her_flax_init uvd_preset)
 WORK=${WORK:-/root/vdx-collapse}
 SEEDS=${SEEDS:-8}
 STEPS=${STEPS:-15625}
@@ -27,7 +28,8 @@ mkdir -p "$WORK" "$out"
 overrides() {  # VARIANT -> config file and overrides
   case $1 in
     her_preset) echo "experiments/fetch_push_her.py" ;;
-    her_lr2e-4) echo "experiments/fetch_push_her.py --config.actor_lr=2e-4 --config.critic_lr=2e-4" ;;  # paper Table 1
+    her_lr2e-4) echo "experiments/fetch_push_her.py --config.actor_lr=2e-4 --config.critic_lr=2e-4" ;;  # paper Table 1 (the preset's)
+    her_lr8e-4) echo "experiments/fetch_push_her.py --config.actor_lr=8e-4 --config.critic_lr=8e-4" ;;  # the authors' json (the preset before 2e-4)
     her_clip) echo "experiments/fetch_push_her.py --config.critic_target_clip=(-50.0,0.0)" ;;       # OpenAI HER
     her_clip49) echo "experiments/fetch_push_her.py --config.critic_target_clip=(-49.0,0.0)" ;;    # inside tanh's range
     her_linear_clip) echo "experiments/fetch_push_her.py --config.critic_output=linear --config.critic_target_clip=(-50.0,0.0)" ;;  # OpenAI HER's head

@@ -37,21 +37,22 @@
 # must finish, and keep the largest budget about 60 s under the call's limit.
 # env: ROOT (default /root), SMOKE=1 (smoke configs and tiny sizes: a CPU check of this script)
 #
-# A session's 30 device minutes, for example (after 2026-12-24 10:15's, which ran the fixed
-# FetchPush HER preset to 400k env steps: 5 of 8 seeds learn, 3 over-estimate at lr 8e-4;
-# benchmarks/RESULTS.md, "The fixed preset on the GPU"):
+# A session's 30 device minutes, for example (after 2026-12-24 13:39's, which ran FetchPush HER at
+# the paper's 2e-4 to 592k env steps: all 8 seeds learn, 0.91-0.97 over the last 4 evaluations,
+# and 2e-4 is the preset's TD3/HER rate since; benchmarks/RESULTS.md, "The paper's learning rate"):
 #   here:    git rev-parse --short HEAD > .commit
-#   calls 1-3 (limit 600 s each, carry [".whl", ".commit"], <the wheel install> first):
-#            COLLAPSE_VARIANTS="her_lr2e-4 uvd_preset" COLLAPSE_CKPT_MINUTES=4 bash
-#            benchmarks/gpu_session.sh $OUT collapse:540, then the same command again on the warm
-#            machine, resuming from ROOT/vdx-collapse (issue 23: the paper's 2e-4 for HER, and UVD
-#            at the preset, 8 seeds each, side by side: about 300k env steps per seed in a
-#            session, enough to see seeds stick; 1M env steps of one variant alone take 25.5 min
-#            at the 653 updates/s per seed measured, so a full run needs a session whose machine
-#            comes at the first try; the machine's disk goes back with it, so a run does not
-#            carry over to the next session)
-#   then:    the 1M runs of the presets chosen, one per session; halfcheetah_vdi:540 chained
-#            (issue 25; 1M updates take 31 min at the 544 updates/s per seed measured)
+#   calls 1-3 (carry [".whl", ".commit"], <the wheel install> first; issue 23's 1M mark):
+#            COLLAPSE_VARIANTS=her_preset COLLAPSE_CKPT_MINUTES=30 bash benchmarks/gpu_session.sh
+#            $OUT collapse:540, twice (600-s calls), then collapse:SECONDS with what is left, each
+#            resuming from ROOT/vdx-collapse on the warm machine. 1M env steps per seed are 15,625
+#            train steps, 1,532 s at the 10.2 steps/s measured, plus about 100 s of the first call's
+#            compile and 35 s of each resume's: a session whose machine comes at the first try, and
+#            the disk goes back with the machine, so a run does not carry over to the next session.
+#            A SIGINT saves at the chunk's end, so no timed checkpoint is needed within a call.
+#   then:    UVD at the preset (COLLAPSE_VARIANTS=uvd_preset): it ran at 0.59 of HER's rate on the
+#            H200 (issue 14), so 1M env steps at 8 seeds need about 43 min: more than a session
+#            until issue 24 makes it faster; halfcheetah_vdi:540 chained (issue 25; 1M updates take
+#            31 min at the 544 updates/s per seed measured)
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }

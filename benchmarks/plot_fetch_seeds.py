@@ -2,7 +2,8 @@
 step against env steps per seed, one panel per (learner, variant) run, each seed's line marked
 where its critic is collapsed (Q's max at or below -49, or more than half of the tanh heads'
 Q values saturated) or over-estimating (the batch's mean Q above 0, above every return a reward
-in [-1, 0] allows); writes the rows of benchmarks/results/fetch_push_seeds.json (the record
+in [-1, 0] allows); prints, per run, how many seeds reach 0.9 at the last evaluation and in
+the mean of the last 4; writes the rows of benchmarks/results/fetch_push_seeds.json (the record
 nearest below MARK env steps per seed, or the last one where the run is shorter: `env_steps`
 says which) and prints a markdown table per run.
 
@@ -21,6 +22,22 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 METRIC = "eval_success_final"
+TARGET = 0.9  # issue 23: at least 7 of 8 seeds at >= 0.9 by 1M env steps per seed
+WINDOW = 4  # evaluations in the trailing mean (4 x 16k env steps at the collapse runs' cadence)
+
+
+def reaches(success: float, target: float = TARGET) -> bool:
+    """success >= target for a fraction of episodes logged in float32: 45 of 50 episodes is
+    0.8999999761581421 in the log, which is 0.9."""
+    return success >= target - 1e-6
+
+
+def trailing_mean(success: list, window: int = WINDOW) -> float:
+    """The mean of a seed's last `window` evaluations: one evaluation of 50 episodes has a
+    standard error of 0.04 at 0.9 success, so a seed at 0.93 reads below 0.9 about a quarter of
+    the time."""
+    tail = success[-window:]
+    return sum(tail) / len(tail)
 
 
 def seed_curves(path: str) -> dict:
@@ -99,16 +116,19 @@ def main(argv=None) -> None:
         ax.legend(fontsize=6)
         rows += rows_at(label, c, args.mark)
         finals = [s[-1] for s in c["success"]]
+        means = [trailing_mean(s) for s in c["success"]]
         qs = [q[-1] if q else None for q in c["q_max"]]
         q_means = [q[-1] if q else None for q in c["q_mean"]]
         sats = [s[-1] if s else None for s in c["saturation"]]
         print(f"\n{label}: {c['env_steps'][-1]} env steps per seed, "
-              f"{sum(f >= 0.9 for f in finals)} of {len(finals)} seeds >= 0.9")
-        print("| seed | success_final | q_mean | q_max | critic_saturation | critic |")
-        print("|---|---|---|---|---|---|")
-        for seed, (f, qm, q, s) in enumerate(zip(finals, q_means, qs, sats)):
+              f"{sum(map(reaches, finals))} of {len(finals)} seeds >= {TARGET} at the last "
+              f"evaluation, {sum(map(reaches, means))} in the mean of the last {WINDOW}")
+        print(f"| seed | success_final | mean of last {WINDOW} | q_mean | q_max | "
+              "critic_saturation | critic |")
+        print("|---|---|---|---|---|---|---|")
+        for seed, (f, m, qm, q, s) in enumerate(zip(finals, means, q_means, qs, sats)):
             fmt = lambda v: "-" if v is None else f"{v:.3g}"
-            print(f"| {seed} | {fmt(f)} | {fmt(qm)} | {fmt(q)} | {fmt(s)} | "
+            print(f"| {seed} | {fmt(f)} | {fmt(m)} | {fmt(qm)} | {fmt(q)} | {fmt(s)} | "
                   f"{critic_state(c, seed) or 'ok'} |")
     axes[0][0].set_ylabel("success at the final step")
     fig.tight_layout()

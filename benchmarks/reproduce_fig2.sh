@@ -10,7 +10,8 @@
 # The settings are the authors' (vdx/presets.py:fetch, issue 16; docs/design.md "The authors'
 # Figure 2 protocol"): torch RMSprop, an actor step every update and targets every second, HER
 # with p = 0.75 and the authors' reward (her.reward=future_achieved), goal shuffling for UVD on
-# Slide only, lr 2e-4 on small-goal Push, UVD reward factor 0.1 and the Slide normaliser on Slide
+# Slide only, lr 2e-4 for TD3 and HER (the paper's; issue 23) and for UVD on small-goal Push (8e-4
+# elsewhere), torch's init, UVD reward factor 0.1 and the Slide normaliser on Slide
 # tasks, 500-500 critics, the target actor evaluated. EXTRA adds runner flags to every run and TAG
 # suffixes the run directories, e.g. standard HER's reward on FetchPush beside the authors':
 #

@@ -91,6 +91,9 @@ def test_fetch_seed_rows_take_the_record_at_the_mark_and_flag_collapsed_and_over
     assert [plot_fetch_seeds.critic_state(c, seed) for seed in range(3)] == [
         "", "collapsed", "over-estimating"]
     assert (tmp_path / "p.png").stat().st_size > 0
+    # 45 of 50 episodes, as float32 logs it, is 0.9; one noisy evaluation is read with its window
+    assert plot_fetch_seeds.reaches(0.8999999761581421) and not plot_fetch_seeds.reaches(0.88)
+    assert plot_fetch_seeds.trailing_mean([0.0, 0.96, 0.94, 0.98, 0.78]) == pytest.approx(0.915)
 
 
 def test_one_demo_rows_are_each_seeds_last_evaluation_with_falls_where_logged(tmp_path, capsys):

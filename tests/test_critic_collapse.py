@@ -100,8 +100,8 @@ def test_tanh_gradient_is_exactly_zero_once_the_head_rounds_to_its_asymptote():
 
 
 def _bellman_regression(target_clip, updates=3000, seed=0):
-    """A twin tanh-50 critic trained with the Fetch preset's optimiser (torch RMSprop, 8e-4) for
-    `updates` on the bootstrapped target of never-rewarded transitions, y = -1 + 0.98 min Q(s')
+    """A twin tanh-50 critic trained with the Fetch preset's optimiser (torch RMSprop) at the
+    code's 8e-4 for `updates` on the bootstrapped target of never-rewarded transitions, y = -1 + 0.98 min Q(s')
     (hard target: the critic itself, held fixed in each step); returns the saturated fraction
     of its Q values and its gradient norm for the target of a now-reached goal, 0 + 0.98 Q(s')."""
     ac = _ac(target_clip=target_clip, hidden=(32, 32))
@@ -186,15 +186,20 @@ def _first_updates(config, seed, updates):
 
 def test_fetch_preset_critic_is_not_thrown_past_tanh_range_by_its_first_rmsprop_step():
     preset = experiment("fetch_push_her")
-    assert (preset.optimizer, preset.critic_lr, preset.critic_hidden) == (
-        "rmsprop_torch", 8e-4, (500, 500))
+    assert (preset.optimizer, preset.critic_lr, preset.critic_hidden, preset.network_init) == (
+        "rmsprop_torch", 2e-4, (500, 500), "torch")
+    code_rate = experiment("fetch_push_her")
+    code_rate.actor_lr = code_rate.critic_lr = 8e-4  # the authors' json (the preset's till 2e-4)
     flax_init = experiment("fetch_push_her")
+    flax_init.actor_lr = flax_init.critic_lr = 8e-4
     flax_init.network_init = "flax"  # vdx's preset before issue 23
     run = lambda c: [np.asarray(v) for v in jax.jit(jax.vmap(
         lambda s: _first_updates(c, s, updates=10)))(jnp.arange(2))]
-    pre, dead, saturated = run(preset)
-    assert pre[:, 0].max() < 5.0, pre[:, 0]  # one step moves the head, but not out of range
-    assert dead.max() == 0.0 and saturated[:, -1].max() == 0.0, (dead.max(), saturated[:, -1])
+    for c in (preset, code_rate):  # torch's init, the fix, holds the head at either rate
+        pre, dead, saturated = run(c)
+        assert pre[:, 0].max() < 5.0, pre[:, 0]  # one step moves the head, not out of range
+        assert dead.max() == 0.0 and saturated[:, -1].max() == 0.0, (dead.max(),
+                                                                     saturated[:, -1])
     pre, dead, saturated = run(flax_init)
     assert pre[:, 0].min() > 6.5, pre[:, 0]  # the mechanism: one step throws it to Q = -50
     assert dead.max(axis=1).min() > 0.0 and saturated[:, -1].min() >= 0.5, saturated[:, -1]

@@ -173,7 +173,9 @@ def test_fetch_preset_holds_the_corrections_and_figure_1_configs_keep_theirs():
             "push_small_goal": (2e-4, 0.02, "")}.items():
         for learner in ("td3", "her", "uvd"):
             c = presets.fetch(task, learner)
-            assert (c.actor_lr, c.critic_lr, c.uvd.reward_factor) == (lr, lr, factor)
+            # UVD: the code's rate; TD3 and HER: the paper's Table 1 rate on every task (issue 23)
+            want = lr if learner == "uvd" else 2e-4
+            assert (c.actor_lr, c.critic_lr, c.uvd.reward_factor) == (want, want, factor)
             assert c.observation_normalizer == normalizer
             assert c.uvd.shuffle_goals == (task == "slide")
             assert (c.policy_delay, c.target_delay, c.optimizer) == (1, 2, "rmsprop_torch")

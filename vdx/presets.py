@@ -210,25 +210,31 @@ def cliffwalk(learner: str, slip: float = 0.25) -> ml_collections.ConfigDict:
 
 
 # Fetch tasks: env name, flow layers (the authors' num_bijectors), uvd.shuffle_goals, learning
-# rate of every learner's actor and critic, uvd.reward_factor, observation normaliser. The
-# authors' json keys win over their config functions' defaults (../shared/docs/
-# authors-protocol-audit.md): the small-goal json has no learning rates (fetch_{td3,her,uvd}.py
-# default 2e-4), the Slide jsons no reward_factor (fetch_uvd.py default 0.1); FetchSlide-v1 gets
-# their SlideNormalizer (fetch.py:72-73) with and without action noise.
+# rate of UVD's actor and critic, uvd.reward_factor, observation normaliser. The authors' json
+# keys win over their config functions' defaults (../shared/docs/authors-protocol-audit.md): the
+# small-goal json has no learning rates (fetch_{td3,her,uvd}.py default 2e-4), the Slide jsons
+# no reward_factor (fetch_uvd.py default 0.1); FetchSlide-v1 gets their SlideNormalizer
+# (fetch.py:72-73) with and without action noise. TD3 and HER take FETCH_TD3_LR on every task.
 FETCH_TASKS = {
     "push": ("FetchPush", 6, False, 8e-4, 0.02, ""),
     "slide": ("FetchSlide", 5, True, 8e-4, 0.1, "fetch_slide"),
     "slide_noise": ("FetchSlide-noise", 5, False, 8e-4, 0.1, "fetch_slide"),
     "push_small_goal": ("FetchPush-small-goal", 10, False, 2e-4, 0.02, ""),
 }
+# The paper's Table 1 rate of TD3 and TD3+HER (Sec. A: they "do not always converge to a good
+# solution at higher learning rates"), not the jsons' 8e-4: at 8e-4, 3 of 8 FetchPush HER seeds
+# over-estimated (Q mean +16, actions at the bounds, success 0 at 400k env steps), at 2e-4 all 8
+# learned (0.94-0.98 at 544k; issue 23, benchmarks/RESULTS.md "The paper's learning rate")
+FETCH_TD3_LR = 2e-4
 
 
 def fetch(task: str, learner: str) -> ml_collections.ConfigDict:
     """The authors' Fetch settings (their code: json configs, config functions and agents; the
     corrections of issue 16, sources in docs/design.md "Deviations from the authors' code"):
     gamma 0.98, batch 512, replay 1.5M, density window 50k, 4-step truncation with uniform
-    offsets, torch's RMSprop (eps outside the square root) with lr 8e-4 (policy, critic; 2e-4 on
-    small-goal Push) and 2e-4 (flow, weight decay 1e-5), reward factor 0.02 (0.1 on Slide and
+    offsets, torch's RMSprop (eps outside the square root) with lr 8e-4 for UVD's policy and
+    critic (2e-4 on small-goal Push), 2e-4 for TD3's and HER's (the paper's Table 1; the code's
+    8e-4: --config.actor_lr=8e-4 --config.critic_lr=8e-4) and 2e-4 (flow, weight decay 1e-5), reward factor 0.02 (0.1 on Slide and
     Slide+noise), an actor step every update after a 10k-update burn-in and the Polyak steps
     (tau 0.01) of the target actor and critics every second update, exploration sigma 0.1 around
     the target actor, no target noise, 1k warm-up, torch's init of the actor's and critics'
@@ -247,7 +253,7 @@ def fetch(task: str, learner: str) -> ml_collections.ConfigDict:
     c.env_name = env_name
     c.uvd.flow_layers = flow_layers
     c.uvd.shuffle_goals = shuffle_goals  # (ignored by td3 and her, as in the authors' code)
-    c.actor_lr = c.critic_lr = lr
+    c.actor_lr = c.critic_lr = FETCH_TD3_LR if learner in ("td3", "her") else lr
     c.uvd.reward_factor = reward_factor
     c.observation_normalizer = normalizer
     c.optimizer = "rmsprop_torch"
