@@ -9,14 +9,18 @@
 #       default variants: her_preset her_lr8e-4 her_clip49 her_flax_init uvd_preset
 #       (also her_clip, her_linear_clip; her_torch_init and her_lr2e-4, the preset's since issue
 #       23's fixes: torch's init, then the paper's 2e-4 for TD3 and HER)
-#   env: WORK (default /root/vdx-collapse), SEEDS (8), STEPS (train steps, default 15625 =
-#        1M env steps per seed at 64 envs, issue 23's mark), CKPT_MINUTES (1.5), VARIANT_ARG
-#        (":smoke" for a CPU check), EXTRA
+#   env: WORK (default /root/vdx-collapse), SEEDS (8), SEED (config.seed, the key the SEEDS
+#        seeds are split from; default 0), STEPS (train steps, default 15625 = 1M env steps per
+#        seed at 64 envs, issue 23's mark), CKPT_MINUTES (1.5), VARIANT_ARG (":smoke" for a CPU
+#        check), EXTRA. A run is named VARIANT at SEED 0 and 8 seeds, else VARIANT_sSEEDnSEEDS
+#        (its workdir and files), so seed sets run in different sessions add up to one set:
+#        plot_fetch_seeds.py --run "LEARNER:VARIANT=A.jsonl+B.jsonl"
 set -u
 out=${1:?OUT_DIR}; secs=${2:?SECONDS}; shift 2
 variants=("$@"); [ ${#variants[@]} -gt 0 ] || variants=(her_preset her_lr8e-4 her_clip49 her_flax_init uvd_preset)
 WORK=${WORK:-/root/vdx-collapse}
 SEEDS=${SEEDS:-8}
+SEED=${SEED:-0}
 STEPS=${STEPS:-15625}
 CKPT_MINUTES=${CKPT_MINUTES:-1.5}
 VARIANT_ARG=${VARIANT_ARG:-}
@@ -41,13 +45,15 @@ overrides() {  # VARIANT -> config file and overrides
 }
 
 run() {  # VARIANT
-  local v=$1 log="$WORK/$1.log" spec cfg
+  local v=$1 spec cfg
   spec=$(overrides "$v") || return 1
+  [ "$SEED:$SEEDS" = 0:8 ] || v=${v}_s${SEED}n${SEEDS}
+  local log="$WORK/$v.log"
   cfg=${spec%% *}; rest=${spec#"$cfg"}
   echo "=== $(date -u +%FT%TZ) $v for ${secs}s" >> "$log"
   # shellcheck disable=SC2086
   timeout -s INT -k 60 "$secs" python3 -m vdx.run --config "$cfg$VARIANT_ARG" --workdir "$WORK/$v" \
-    --config.num_seeds="$SEEDS" --config.num_envs=64 --config.updates_per_train_step=64 \
+    --config.num_seeds="$SEEDS" --config.seed="$SEED" --config.num_envs=64 --config.updates_per_train_step=64 \
     --config.num_train_steps="$STEPS" --config.eval_every=250 --config.checkpoint_minutes="$CKPT_MINUTES" \
     $rest $EXTRA >> "$log" 2>&1
   local rc=$?  # (read before the date's command substitution, which resets $?)

@@ -16,7 +16,9 @@
 #                 benchmarks/fetch_push_collapse.sh: COLLAPSE_VARIANTS (default "her_preset", the
 #                 preset after the fix; one process each, so one variant alone gets the card),
 #                 COLLAPSE_STEPS (train steps; default the script's 1M env steps per seed),
-#                 COLLAPSE_CKPT_MINUTES (default 1.5; a SIGINT saves at the chunk's end anyway)
+#                 COLLAPSE_CKPT_MINUTES (default 1.5; a SIGINT saves at the chunk's end anyway),
+#                 COLLAPSE_SEEDS (default 8) and COLLAPSE_SEED (config.seed, default 0): a set of
+#                 8 seeds as two sets of 4 in two sessions, COLLAPSE_SEEDS=4 and COLLAPSE_SEED=0, 1
 #   humanoid_vdi  the headline command, `python -m vdx.run --config experiments/humanoid_vdi.py`,
 #                 with 3 seeds (issues 22 and 25; its console log and metrics come back)
 #   halfcheetah_vdi  the HalfCheetah VDI preset (vdi.actor_preactivation_l2 1e-3), 3 seeds (issue 25)
@@ -41,18 +43,23 @@
 # the paper's 2e-4 to 592k env steps: all 8 seeds learn, 0.91-0.97 over the last 4 evaluations,
 # and 2e-4 is the preset's TD3/HER rate since; benchmarks/RESULTS.md, "The paper's learning rate"):
 #   here:    git rev-parse --short HEAD > .commit
-#   calls 1-3 (carry [".whl", ".commit"], <the wheel install> first; issue 23's 1M mark):
-#            COLLAPSE_VARIANTS=her_preset COLLAPSE_CKPT_MINUTES=30 bash benchmarks/gpu_session.sh
-#            $OUT collapse:540, twice (600-s calls), then collapse:SECONDS with what is left, each
-#            resuming from ROOT/vdx-collapse on the warm machine. 1M env steps per seed are 15,625
-#            train steps, 1,532 s at the 10.2 steps/s measured, plus about 100 s of the first call's
-#            compile and 35 s of each resume's: a session whose machine comes at the first try, and
-#            the disk goes back with the machine, so a run does not carry over to the next session.
-#            A SIGINT saves at the chunk's end, so no timed checkpoint is needed within a call.
-#   then:    UVD at the preset (COLLAPSE_VARIANTS=uvd_preset): it ran at 0.59 of HER's rate on the
-#            H200 (issue 14), so 1M env steps at 8 seeds need about 43 min: more than a session
-#            until issue 24 makes it faster; halfcheetah_vdi:540 chained (issue 25; 1M updates take
-#            31 min at the 544 updates/s per seed measured)
+#   calls 1-3 (carry [".whl", ".commit"], <the wheel install> first; issue 23's item 3, UVD on
+#            the GPU, never measured): COLLAPSE_VARIANTS=uvd_preset COLLAPSE_CKPT_MINUTES=30 bash
+#            benchmarks/gpu_session.sh $OUT collapse:540, twice (600-s calls), then
+#            collapse:SECONDS with what is left, each resuming from ROOT/vdx-collapse on the warm
+#            machine (a SIGINT saves at the chunk's end, so no timed checkpoint is needed within a
+#            call). UVD ran at 0.59 of HER's rate on the H200 (issue 14): about 600k env steps
+#            per seed in a session, enough to see whether every seed learns.
+#   the 1M mark (issue 23's rows): 8 seeds at 1M env steps are 15,625 train steps, 1,532 s of
+#            HER at the 10.2 steps/s measured, plus about 100 s of the first call's compile and 35 s
+#            of each resume's: more than one session holds, and the disk goes back with the
+#            machine, so a run does not carry over. So two sets of 4 seeds, one per session:
+#            COLLAPSE_SEEDS=4 COLLAPSE_SEED=0 (then 1), the same chain with
+#            COLLAPSE_VARIANTS=her_preset; read the first chunk's steps/s: 1M fits when it is
+#            >= 11.5. The two sets make one run: plot_fetch_seeds.py --run "her:preset=A+B".
+#            UVD's 1M waits for issue 24's speed (43 min for 8 seeds at its rate).
+#   then:    halfcheetah_vdi:540 chained (issue 25; 1M updates take 31 min at the 544 updates/s
+#            per seed measured)
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
@@ -113,7 +120,8 @@ job() {  # NAME SECONDS
     collapse)
       local variants
       read -r -a variants <<< "${COLLAPSE_VARIANTS:-her_preset}"
-      WORK=$ROOT/vdx-collapse VARIANT_ARG=${SMOKE:+:smoke} SEEDS=$([ -n "$SMOKE" ] && echo 2 || echo 8) \
+      WORK=$ROOT/vdx-collapse VARIANT_ARG=${SMOKE:+:smoke} SEED=${COLLAPSE_SEED:-0} \
+        SEEDS=${COLLAPSE_SEEDS:-$([ -n "$SMOKE" ] && echo 2 || echo 8)} \
         STEPS=${COLLAPSE_STEPS:-${SMOKE:+20}} CKPT_MINUTES=${COLLAPSE_CKPT_MINUTES:-1.5} \
         bash benchmarks/fetch_push_collapse.sh "$stage/collapse" "$secs" "${variants[@]}" ;;
     humanoid_vdi)

@@ -7,6 +7,9 @@ the mean of the last 4; writes the rows of benchmarks/results/fetch_push_seeds.j
 nearest below MARK env steps per seed, or the last one where the run is shorter: `env_steps`
 says which) and prints a markdown table per run.
 
+A run's PATH may be several metrics files joined by "+": seed sets of one learner and variant
+run apart (fetch_push_collapse.sh's SEED and SEEDS), their seeds numbered in that order.
+
     python benchmarks/plot_fetch_seeds.py --run "her:preset=PATH/metrics.jsonl" \
         --run "her:clip49=PATH/metrics.jsonl" --out benchmarks/results/fetch_push_seeds.png \
         --json benchmarks/results/fetch_push_seeds.json [--mark 1000000]
@@ -56,6 +59,24 @@ def seed_curves(path: str) -> dict:
             "trained_steps": [r["env_steps"] for r in trained]}
 
 
+def merged_curves(paths: list[str]) -> dict:
+    """seed_curves of runs of the same learner and variant from different seed sets (e.g. two
+    sessions of 4 seeds, config.seed 0 and 1) as one run: the seeds of each in order, at the
+    evaluations all of them logged."""
+    runs = [seed_curves(path) for path in paths]
+    if len(runs) == 1:
+        return runs[0]
+    merged = {}
+    for steps_key, keys in (("env_steps", ("success",)),
+                            ("trained_steps", ("q_max", "q_mean", "saturation"))):
+        common = sorted(set.intersection(*(set(c[steps_key]) for c in runs)))
+        merged[steps_key] = common
+        for key in keys:
+            merged[key] = [[curve[c[steps_key].index(s)] for s in common]
+                           for c in runs for curve in c[key]]
+    return merged
+
+
 def collapsed(q_max, saturation) -> bool:
     """The last record's critic: Q's max at or below -49, or more than half saturated."""
     q = q_max[-1] if q_max else None
@@ -89,7 +110,8 @@ def rows_at(label: str, c: dict, mark: int) -> list[dict]:
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", action="append", required=True,
-                   help='"LEARNER:VARIANT=PATH" (a metrics.jsonl)')
+                   help='"LEARNER:VARIANT=PATH" (a metrics.jsonl; PATH+PATH...: seed sets '
+                        'of one run, their seeds in order)')
     p.add_argument("--out", required=True, help="the PNG")
     p.add_argument("--json", help="the rows file (fetch_push_seeds.json)")
     p.add_argument("--mark", type=int, default=1_000_000, help="env steps per seed of the rows")
@@ -99,7 +121,7 @@ def main(argv=None) -> None:
         label, sep, path = spec.partition("=")
         if not sep or ":" not in label:
             p.error(f'--run {spec!r}: expected "LEARNER:VARIANT=PATH"')
-        runs.append((label, seed_curves(path)))
+        runs.append((label, merged_curves(path.split("+"))))
     fig, axes = plt.subplots(1, len(runs), figsize=(4 * len(runs), 3.2), sharey=True,
                              squeeze=False)
     rows = []

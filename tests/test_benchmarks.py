@@ -94,6 +94,22 @@ def test_fetch_seed_rows_take_the_record_at_the_mark_and_flag_collapsed_and_over
     # 45 of 50 episodes, as float32 logs it, is 0.9; one noisy evaluation is read with its window
     assert plot_fetch_seeds.reaches(0.8999999761581421) and not plot_fetch_seeds.reaches(0.88)
     assert plot_fetch_seeds.trailing_mean([0.0, 0.96, 0.94, 0.98, 0.78]) == pytest.approx(0.915)
+    # a second seed set of the same run (another session, config.seed 1) adds its seeds after
+    # these, at the evaluations both logged (this one stopped at 1M env steps)
+    more = tmp_path / "more.jsonl"
+    more.write_text("".join(json.dumps({**r, "eval_success_final/seeds": [0.5],
+                                        **({"q_max/seeds": [-1.0], "q_mean/seeds": [-2.0],
+                                            "critic_saturation/seeds": [0.0]}
+                                           if r["step"] else {})}) + "\n"
+                            for r in recs[:3]))
+    c = plot_fetch_seeds.merged_curves([str(path), str(more)])
+    assert c["env_steps"] == [0, 500_000, 1_000_000] and len(c["success"]) == 4
+    assert [s[-1] for s in c["success"]] == [0.95, 0.0, 0.0, 0.5]
+    assert [plot_fetch_seeds.critic_state(c, seed) for seed in range(4)] == [
+        "", "collapsed", "over-estimating", ""]
+    plot_fetch_seeds.main(["--run", f"her:preset={path}+{more}", "--out",
+                           str(tmp_path / "p2.png"), "--json", str(out)])
+    assert [r["seed"] for r in json.loads(out.read_text())["rows"]] == [0, 1, 2, 3]
 
 
 def test_one_demo_rows_are_each_seeds_last_evaluation_with_falls_where_logged(tmp_path, capsys):
