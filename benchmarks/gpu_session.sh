@@ -42,8 +42,10 @@
 # A session's 30 device minutes, for example (after 2026-12-24 13:39's, which ran FetchPush HER at
 # the paper's 2e-4 to 592k env steps: all 8 seeds learn, 0.91-0.97 over the last 4 evaluations,
 # and 2e-4 is the preset's TD3/HER rate since; benchmarks/RESULTS.md, "The paper's learning rate"):
-#   here:    git rev-parse --short HEAD > .commit
-#   calls 1-3 (carry [".whl", ".commit"], <the wheel install> first; issue 23's item 3, UVD on
+#   here:    git rev-parse --short HEAD > .commit; the last session's compile cache, if it
+#            brought one back: rm -rf .jax-cache && mkdir .jax-cache && tar xzf
+#            FILES_AT/jax-cache.tgz -C .jax-cache
+#   calls 1-3 (carry [".whl", ".commit", ".jax-cache"], <the wheel install> first; issue 23's item 3, UVD on
 #            the GPU, never measured): COLLAPSE_VARIANTS=uvd_preset COLLAPSE_CKPT_MINUTES=30 bash
 #            benchmarks/gpu_session.sh $OUT collapse:540, twice (600-s calls), then
 #            collapse:SECONDS with what is left, each resuming from ROOT/vdx-collapse on the warm
@@ -77,6 +79,13 @@ stage=$ROOT/stage
 mkdir -p "$stage" "$out"
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$ROOT/jax-cache}
+# the persistent compile cache of an earlier session, carried (carry [".whl", ".commit",
+# ".jax-cache"]): a fresh machine then loads the programs it compiled instead of compiling them
+# (its keys hold the program, jax's version, the card and the flags, so a changed program or
+# another card misses and compiles as before); OUT_DIR/jax-cache.tgz brings it back at the end
+if [ -d .jax-cache ]; then
+  mkdir -p "$JAX_COMPILATION_CACHE_DIR" && cp -rn .jax-cache/. "$JAX_COMPILATION_CACHE_DIR/"
+fi
 command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,driver_version,memory.total \
   --format=csv,noheader > "$stage/card.txt"
 # the commit measured: the device's copy of the tree may carry a stale .git, so .commit (written
@@ -183,5 +192,15 @@ echo "end $(date -u +%FT%TZ)" >> "$stage/card.txt"
 command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=utilization.gpu,memory.used \
   --format=csv,noheader >> "$stage/card.txt"
 collect
+# the compile cache for the next session's fresh machine, if it fits one file back (16 MiB):
+# here, rm -rf .jax-cache && mkdir .jax-cache && tar xzf FILES_AT/jax-cache.tgz -C .jax-cache
+if [ -d "$JAX_COMPILATION_CACHE_DIR" ]; then
+  tar czf "$ROOT/jax-cache.tgz" -C "$JAX_COMPILATION_CACHE_DIR" .
+  if [ "$(stat -c %s "$ROOT/jax-cache.tgz")" -le $((15 * 1024 * 1024)) ]; then
+    mv "$ROOT/jax-cache.tgz" "$out/jax-cache.tgz"
+  else
+    echo "jax-cache.tgz not brought back: $(du -h "$ROOT/jax-cache.tgz" | cut -f1), over 15 MiB" >&2
+  fi
+fi
 cat "$stage/card.txt"; du -sh "$out/stage.tgz"
 for spec in "$@"; do echo "== ${spec%%:*}"; tail -n 6 "$stage/${spec%%:*}.log" | cut -c1-300; done
