@@ -101,9 +101,10 @@ def test_tanh_gradient_is_exactly_zero_once_the_head_rounds_to_its_asymptote():
 
 def _bellman_regression(target_clip, updates=3000, seed=0):
     """A twin tanh-50 critic trained with the Fetch preset's optimiser (torch RMSprop) at the
-    code's 8e-4 for `updates` on the bootstrapped target of never-rewarded transitions, y = -1 + 0.98 min Q(s')
-    (hard target: the critic itself, held fixed in each step); returns the saturated fraction
-    of its Q values and its gradient norm for the target of a now-reached goal, 0 + 0.98 Q(s')."""
+    code's 8e-4 for `updates` on the bootstrapped target of never-rewarded transitions,
+    y = -1 + 0.98 min Q(s') (hard target: the critic itself, held fixed in each step); returns
+    the saturated fraction of its Q values and its gradient norm for the target of a
+    now-reached goal, 0 + 0.98 Q(s')."""
     ac = _ac(target_clip=target_clip, hidden=(32, 32))
     opt = optim.make_optimizer("rmsprop_torch", 8e-4)
     key = jax.random.key(seed)

@@ -230,21 +230,20 @@ FETCH_TD3_LR = 2e-4
 
 def fetch(task: str, learner: str) -> ml_collections.ConfigDict:
     """The authors' Fetch settings (their code: json configs, config functions and agents; the
-    corrections of issue 16, sources in docs/design.md "Deviations from the authors' code"):
-    gamma 0.98, batch 512, replay 1.5M, density window 50k, 4-step truncation with uniform
-    offsets, torch's RMSprop (eps outside the square root) with lr 8e-4 for UVD's policy and
-    critic (2e-4 on small-goal Push), 2e-4 for TD3's and HER's (the paper's Table 1; the code's
-    8e-4: --config.actor_lr=8e-4 --config.critic_lr=8e-4) and 2e-4 (flow, weight decay 1e-5), reward factor 0.02 (0.1 on Slide and
-    Slide+noise), an actor step every update after a 10k-update burn-in and the Polyak steps
-    (tau 0.01) of the target actor and critics every second update, exploration sigma 0.1 around
-    the target actor, no target noise, 1k warm-up, torch's init of the actor's and critics'
-    layers (the actor's last N(0, 0.01)), 400-400 leaky-ReLU actor, 500-500 critics (the
-    code; the paper's Table 1 says 400-400: --config.critic_hidden='(400, 400)'), 300-300
-    coupling conditioners, HER relabelling p = 0.75 (1 - 1/her_k) with the authors' reward
-    (`her.reward=future_achieved`; standard HER: `recomputed`), goal shuffling for UVD on Slide,
-    the Slide observation normaliser, evaluation of the target actor mu' (their behaviour
-    policy's mean) on 50 episodes every 10k iterations, 2M iterations, at most one env step per
-    gradient update."""
+    corrections of issue 16, sources in docs/design.md "Deviations from the authors' code"): gamma
+    0.98, batch 512, replay 1.5M, density window 50k, 4-step truncation with uniform offsets,
+    torch's RMSprop (eps outside the square root) with lr 8e-4 for UVD's policy and critic (2e-4 on
+    small-goal Push), 2e-4 for TD3's and HER's (the paper's Table 1; the code's 8e-4:
+    --config.actor_lr=8e-4 --config.critic_lr=8e-4) and 2e-4 (flow, weight decay 1e-5), reward
+    factor 0.02 (0.1 on Slide and Slide+noise), an actor step every update after a 10k-update
+    burn-in and the Polyak steps (tau 0.01) of the target actor and critics every second update,
+    exploration sigma 0.1 around the target actor, no target noise, 1k warm-up, torch's init of the
+    actor's and critics' layers (the actor's last N(0, 0.01)), 400-400 leaky-ReLU actor, 500-500
+    critics (the code; the paper's Table 1 says 400-400: --config.critic_hidden='(400, 400)'),
+    300-300 coupling conditioners, HER relabelling p = 0.75 (1 - 1/her_k) with the authors' reward
+    (`her.reward=future_achieved`; standard HER: `recomputed`), goal shuffling for UVD on Slide, the
+    Slide observation normaliser, evaluation of the target actor mu' (their behaviour policy's mean)
+    on 50 episodes every 10k iterations, 2M iterations, at most one env step per gradient update."""
     if task not in FETCH_TASKS:
         raise ValueError(f"fetch task={task!r}; accepted: {', '.join(FETCH_TASKS)}")
     env_name, flow_layers, shuffle_goals, lr, reward_factor, normalizer = FETCH_TASKS[task]
