@@ -64,8 +64,6 @@ def merged_curves(paths: list[str]) -> dict:
     sessions of 4 seeds, config.seed 0 and 1) as one run: the seeds of each in order, at the
     evaluations all of them logged."""
     runs = [seed_curves(path) for path in paths]
-    if len(runs) == 1:
-        return runs[0]
     merged = {}
     for steps_key, keys in (("env_steps", ("success",)),
                             ("trained_steps", ("q_max", "q_mean", "saturation"))):

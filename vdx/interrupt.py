@@ -15,7 +15,8 @@ the loop reads when the block's work is done (it saves a checkpoint of that step
 chunk waited for is kept); a second one ends the process at once, like a signal in a native
 phase. Signals within `SAME_SIGNAL_S` of the first count as that one: GNU `timeout` sends its
 signal twice, to the process and to its process group, and a multi-threaded process (XLA's)
-takes both (benchmarks/RESULTS.md, GPU ledger 2026-12-24 10:15-11:31: the chunk in progress was lost)."""
+takes both (benchmarks/RESULTS.md, GPU ledger 2026-12-24 10:15-11:31: the chunk in progress was
+lost)."""
 
 from __future__ import annotations
 
@@ -42,8 +43,7 @@ class Guard:
         self.on_exit: list = []  # callables run (in order, errors ignored) before exiting
         self.phase: str | None = None
         self._deferred = None  # (notice callable, phase) of a deferred block
-        self._deferred_signals = 0  # signals of the deferred block, those within SAME_SIGNAL_S as one
-        self._first_signal_at = 0.0  # time.monotonic() of the deferred block's first signal
+        self._first_signal_at = None  # time.monotonic() of the deferred block's first signal
         self.stop_requested = False  # a signal came during a deferred block
         self._lock = threading.Lock()
         self._saved = None
@@ -87,7 +87,7 @@ class Guard:
         one (`SAME_SIGNAL_S` or more later) ends the process at once with `message(phase)` and
         status 130."""
         before = self._deferred
-        self._deferred, self._deferred_signals = (notice, phase), 0
+        self._deferred, self._first_signal_at = (notice, phase), None
         try:
             yield
         finally:
@@ -114,7 +114,7 @@ class Guard:
                 elif signalled and deferred is not None:
                     notice, deferred_phase = deferred
                     now = time.monotonic()
-                    if self._deferred_signals == 0:
+                    if self._first_signal_at is None:
                         self._first_signal_at = now
                         self.stop_requested = True
                         first = next(b for b in data if b in SIGNALS)
@@ -122,11 +122,8 @@ class Guard:
                         line = notice(again)
                         if line:
                             os.write(2, (line + "\n").encode())
-                    elif now - self._first_signal_at < SAME_SIGNAL_S:
-                        continue  # the first signal sent again (GNU timeout: process and group)
-                    self._deferred_signals += 1
-                    if self._deferred_signals >= 2:
-                        self._exit(deferred_phase)
+                    elif now - self._first_signal_at >= SAME_SIGNAL_S:  # sooner: the first again
+                        self._exit(deferred_phase)  # (GNU timeout: the process, then its group)
         finally:
             os.close(read)
 
