@@ -21,7 +21,10 @@
 #                 8 seeds as two sets of 4 in two sessions, COLLAPSE_SEEDS=4 and COLLAPSE_SEED=0, 1
 #   humanoid_vdi  the headline command, `python -m vdx.run --config experiments/humanoid_vdi.py`,
 #                 with 3 seeds (issues 22 and 25; its console log and metrics come back)
-#   halfcheetah_vdi  the HalfCheetah VDI preset (vdi.actor_preactivation_l2 1e-3), 3 seeds (issue 25)
+#   halfcheetah_vdi  the HalfCheetah VDI preset (vdi.actor_preactivation_l2 1e-3), 3 seeds (issue 25);
+#                 VDI_CKPT_MINUTES (default 1.5): its 1.5M-transition buffers make each checkpoint
+#                 large, and a SIGINT saves at the chunk's end anyway, so a chain of calls on one
+#                 warm machine needs none within a call
 #   vdi_grid_a, vdi_grid_b  the 9-seed HalfCheetah VDI actor_preactivation_l2 grids (issue 25;
 #                 grid a's first 3 seeds are the preset, the authors' l2 = 0)
 #   vdi_rate      HalfCheetah VDI updates/s and cold compile_s at 3 seeds (issue 24):
@@ -138,7 +141,7 @@ job() {  # NAME SECONDS
         --config.num_seeds=3 --config.checkpoint_minutes=1.5 ;;
     halfcheetah_vdi)
       budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" --workdir "$ROOT/halfcheetah_vdi" \
-        --config.num_seeds=3 --config.checkpoint_minutes=1.5 ;;
+        --config.num_seeds=3 --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" ;;
     vdi_grid_a|vdi_grid_b)
       [ "$name" = vdi_grid_a ] && grid='[0,0,0,1e-3,1e-3,1e-3,1e-2,1e-2,1e-2]' ||
         grid='[3e-3,3e-3,3e-3,3e-2,3e-2,3e-2,1e-1,1e-1,1e-1]'
