@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # One device call: the named jobs side by side, each cut by SIGINT at its own budget (SIGKILL 30 s
-# later, so compile threads cannot hold the call), each log line stamped with its UTC time (so
-# the phases' durations are read off the log), everything under ROOT/stage, which a collector
-# tars into OUT_DIR/stage.tgz every 60 s and once more at the end: what ran comes back even when
-# the call's limit cuts this script (the device brings back 8 files, so one archive).
+# later by default, so compile threads cannot hold the call), each log line stamped with its UTC
+# time (so the phases' durations are read off the log), everything under ROOT/stage, which a
+# collector tars into OUT_DIR/stage.tgz every 60 s and once more at the end: what ran comes back
+# even when the call's limit cuts this script (the device brings back 8 files, so one archive).
 #
 #   bash benchmarks/gpu_session.sh OUT_DIR JOB:SECONDS [JOB:SECONDS ...]
 #
@@ -40,7 +40,10 @@
 # Lessons of the 2026-12-21 call (benchmarks/RESULTS.md, GPU ledger): five processes compiling at
 # once on 16 cores left every one compiling after 330 s, so run one or two jobs per call for what
 # must finish, and keep the largest budget about 60 s under the call's limit.
-# env: ROOT (default /root), SMOKE=1 (smoke configs and tiny sizes: a CPU check of this script)
+# env: ROOT (default /root), SMOKE=1 (smoke configs and tiny sizes: a CPU check of this script),
+# KILL_AFTER (default 30): seconds from a job's SIGINT to its SIGKILL; the SIGINT lets the chunk in
+# progress finish and save, so a job whose chunk takes longer needs more (HalfCheetah VDI's chunk
+# of 2,000 train steps takes about 40 s on an H100, then its evaluation and checkpoint)
 #
 # A session's 30 device minutes, for example (after 2026-12-24 13:39's, which ran FetchPush HER at
 # the paper's 2e-4 to 592k env steps: all 8 seeds learn, 0.91-0.97 over the last 4 evaluations,
@@ -109,7 +112,7 @@ collect() {  # the runners' metrics and configs (a run dir for vdx.plot) into st
 }
 
 cfg() { echo "experiments/$1.py${SMOKE:+:smoke}"; }
-budget() { timeout -s INT -k 30 "$@"; }
+budget() { timeout -s INT -k "${KILL_AFTER:-30}" "$@"; }  # KILL_AFTER: the SIGKILL's delay
 
 # XLA's compile-time lever left in jax 0.11's XLA: no autotuning (issue 24; its
 # --xla_gpu_enable_llvm_module_compilation_parallelism is an unknown flag there, fatal at start:
