@@ -132,12 +132,7 @@ def main():
     args = parser.parse_args()
     c, trainer = throughput.build(args.config, args.set, args.seeds, args.envs)
     compiled, compile_s = throughput.compile_chunk(trainer, args.chunk)
-    state = train.init_seeds(trainer)
-    # warm-up: fill the buffer past min_replay_size so every traced step updates
-    while int(np.min(np.asarray(state.updates))) == 0:
-        state, _ = compiled(state)
-    state, _ = compiled(state)
-    jax.block_until_ready(state)
+    state = throughput.warm_up(compiled, train.init_seeds(trainer))  # past every burn-in
     start = time.perf_counter()
     state, _ = compiled(state)
     jax.block_until_ready(state)

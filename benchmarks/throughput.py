@@ -77,15 +77,25 @@ def compile_chunk(trainer, chunk: int):
     return compiled, time.perf_counter() - start
 
 
-def time_chunks(trainer, compiled, repeats: int) -> tuple[float, bool]:
-    """Median seconds of `repeats` warm chunks and whether the losses stayed finite. Warm-up
-    chunks run until every seed has started its updates (the buffer past min_replay_size),
-    then one more, so every timed train step makes its updates."""
-    state = train.init_seeds(trainer)
-    while int(np.min(np.asarray(state.updates))) == 0:
-        state, _ = compiled(state)
+def warm_up(compiled, state):
+    """The state from which every timed train step makes all of its updates: chunks run until
+    every seed has started updating (the buffer past min_replay_size) and every `*_updated` flag
+    its learner logs is on in the chunk's last train step (past the burn-ins: VDI's critic waits
+    vdi.density_burnin updates and its actor actor_burnin, the flows alone learning before; a
+    rate timed inside them counts the flows' updates only), then one chunk more."""
+    while True:
+        state, metrics = compiled(state)
+        flags = [np.asarray(v)[:, -1] for k, v in metrics.items() if k.endswith("_updated")]
+        if int(np.min(np.asarray(state.updates))) > 0 and all(np.all(f > 0) for f in flags):
+            break
     state, _ = compiled(state)
-    jax.block_until_ready(state)
+    return jax.block_until_ready(state)
+
+
+def time_chunks(trainer, compiled, repeats: int) -> tuple[float, bool]:
+    """Median seconds of `repeats` chunks after `warm_up` and whether the losses stayed
+    finite."""
+    state = warm_up(compiled, train.init_seeds(trainer))
     times = []
     for _ in range(repeats):
         start = time.perf_counter()

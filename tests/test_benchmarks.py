@@ -19,6 +19,7 @@ import plot_one_demo  # noqa: E402
 import profile_step  # noqa: E402
 import program_size  # noqa: E402
 import throughput  # noqa: E402
+from vdx import train  # noqa: E402
 
 
 def test_variants_parse_into_names_and_overrides():
@@ -196,3 +197,17 @@ def test_gpu_session_refuses_bad_jobs_before_starting_any(tmp_path, jobs, messag
     assert result.returncode == 2 and message in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "stage").exists() and not (tmp_path / "out").exists()
+
+
+def test_warm_up_passes_every_burn_in_so_timed_chunks_make_all_their_updates():
+    """throughput.py and profile_step.py time chunks after `warm_up`: VDI's critic and actor
+    start only after their burn-ins, and a chunk timed before them measured the flows' updates
+    alone (the 2026-12-24 H200 rate, 544 updates/s per seed, against the 370 a full run makes)."""
+    c, trainer = throughput.build("experiments/pointmass_vdi.py:smoke",
+                                  ["vdi.density_burnin=20", "actor_burnin=30"], seeds=2, envs=4)
+    compiled = trainer.sweep_chunk(5)
+    state = throughput.warm_up(compiled, train.init_seeds(trainer))
+    assert int(np.min(np.asarray(state.updates))) >= 30
+    _, metrics = compiled(state)
+    for flag in ("critic_updated", "actor_updated"):
+        assert np.all(np.asarray(metrics[flag]) == 1.0), flag
