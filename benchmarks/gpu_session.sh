@@ -34,7 +34,9 @@
 #                 4 (env_kwargs.ls_iterations; benchmarks/RESULTS.md, "... MJX's line search"), one
 #                 process, XLA_FLAGS from VDI_FLAGS (default XLA's defaults)
 #   vdi_profile   a VDI train chunk's kernels and device time by named scope, HalfCheetah then
-#                 Humanoid, 3 seeds (issue 24): benchmarks/profile_step.py
+#                 Humanoid, 3 seeds (issue 24): benchmarks/profile_step.py, PROFILE_FLAGS
+#   vdi_chunk     HalfCheetah VDI updates/s at 3 seeds in chunks of 20 and of 2000 train steps
+#                 (issue 24: the runner's rate against the benchmarks')
 #   env_rate      locomotion env steps/s next to brax's (issue 24): benchmarks/env_throughput.py
 #
 # Lessons of the 2026-12-21 call (benchmarks/RESULTS.md, GPU ledger): five processes compiling at
@@ -71,7 +73,7 @@
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
-JOBS=" humanoid_ppo humanoid_vdi halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_rate vdi_ls vdi_profile env_rate "
+JOBS=" humanoid_ppo humanoid_vdi halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_rate vdi_ls vdi_profile vdi_chunk env_rate "
 for spec in "$@"; do  # every job checked before any starts
   name=${spec%%:*}; secs=${spec#*:}
   [[ $JOBS == *" $name "* ]] || {
@@ -163,13 +165,26 @@ job() {  # NAME SECONDS
       XLA_FLAGS=${VDI_FLAGS-} budget "$secs" env -u JAX_COMPILATION_CACHE_DIR \
         "${rate_cmd[@]}" --variant ls8 --variant ls4:env_kwargs.ls_iterations=4 ;;
     vdi_profile)  # where a VDI update's device time and kernels go, by named scope
-      # (benchmarks/profile_step.py): HalfCheetah, then Humanoid, half the budget each
+      # (benchmarks/profile_step.py): HalfCheetah, then Humanoid, half the budget each, under
+      # PROFILE_FLAGS (default: no command buffers, whose kernels carry no op name, so XLA's
+      # defaults left 94% of the 2026-12-24 profile unattributed)
       if [ -n "$SMOKE" ]; then set -- --envs 4 --set updates_per_train_step=2 --chunk 2
       else set -- --envs 100 --set updates_per_train_step=10 --chunk 20; fi
       local task
       for task in halfcheetah humanoid; do
-        budget $((secs / 2)) python3 benchmarks/profile_step.py --config "$(cfg "${task}_vdi")" \
+        XLA_FLAGS=${PROFILE_FLAGS---xla_gpu_enable_command_buffer=} budget $((secs / 2)) \
+          python3 benchmarks/profile_step.py --config "$(cfg "${task}_vdi")" \
           --seeds 3 "$@" --out "$stage/profile_vdi_$task.json"
+      done ;;
+    vdi_chunk)  # HalfCheetah VDI at 3 seeds in chunks of 20 train steps, then of 2000 (the
+      # runner's eval_every), past the burn-ins: the runner made 37 train steps/s where a
+      # 20-step chunk made 50 (2026-12-24, H200); is it the chunk's length?
+      local sizes=(--envs 100 --set updates_per_train_step=10) chunks=(20:5 2000:1) spec
+      [ -n "$SMOKE" ] && sizes=(--envs 4 --set updates_per_train_step=2) chunks=(2:2 6:1)
+      for spec in "${chunks[@]}"; do
+        budget $((secs / 2)) python3 benchmarks/throughput.py --config "$(cfg halfcheetah_vdi)" \
+          --seeds 3 "${sizes[@]}" --chunk "${spec%%:*}" --repeats "${spec#*:}" \
+          --out "$stage/throughput_vdi_chunk.json" --append
       done ;;
     env_rate)
       if [ -n "$SMOKE" ]; then set -- --envs HalfCheetah --batches 4 --steps 2 --no-latency
