@@ -47,29 +47,30 @@
 # progress finish and save, so a job whose chunk takes longer needs more (HalfCheetah VDI's chunk
 # of 2,000 train steps takes about 40 s on an H100, then its evaluation and checkpoint)
 #
-# A session's 30 device minutes, for example (after 2026-12-24 13:39's, which ran FetchPush HER at
-# the paper's 2e-4 to 592k env steps: all 8 seeds learn, 0.91-0.97 over the last 4 evaluations,
-# and 2e-4 is the preset's TD3/HER rate since; benchmarks/RESULTS.md, "The paper's learning rate"):
+# A session's 30 device minutes, for example (after 2026-12-24 15:57's: the HalfCheetah VDI
+# preset reached 120k updates per seed, 0.67, 0.62 and 0.24, before its machine was taken back;
+# past the burn-ins the runner makes 371 updates/s per seed: benchmarks/RESULTS.md, "The preset
+# from scratch again" and "VDI's rates past the burn-ins"):
 #   here:    git rev-parse --short HEAD > .commit; the last session's compile cache, if it
 #            brought one back: rm -rf .jax-cache && mkdir .jax-cache && tar xzf
-#            FILES_AT/jax-cache.tgz -C .jax-cache
-#   calls 1-3 (carry [".whl", ".commit", ".jax-cache"], <the wheel install> first; issue 23's item 3, UVD on
-#            the GPU, never measured): COLLAPSE_VARIANTS=uvd_preset COLLAPSE_CKPT_MINUTES=30 bash
-#            benchmarks/gpu_session.sh $OUT collapse:540, twice (600-s calls), then
-#            collapse:SECONDS with what is left, each resuming from ROOT/vdx-collapse on the warm
-#            machine (a SIGINT saves at the chunk's end, so no timed checkpoint is needed within a
-#            call). UVD ran at 0.59 of HER's rate on the H200 (issue 14): about 600k env steps
-#            per seed in a session, enough to see whether every seed learns.
-#   the 1M mark (issue 23's rows): 8 seeds at 1M env steps are 15,625 train steps, 1,532 s of
-#            HER at the 10.2 steps/s measured, plus about 100 s of the first call's compile and 35 s
-#            of each resume's: more than one session holds, and the disk goes back with the
-#            machine, so a run does not carry over. So two sets of 4 seeds, one per session:
-#            COLLAPSE_SEEDS=4 COLLAPSE_SEED=0 (then 1), the same chain with
-#            COLLAPSE_VARIANTS=her_preset; read the first chunk's steps/s: 1M fits when it is
-#            >= 11.5. The two sets make one run: plot_fetch_seeds.py --run "her:preset=A+B".
-#            UVD's 1M waits for issue 24's speed (43 min for 8 seeds at its rate).
-#   then:    halfcheetah_vdi:540 chained (issue 25; 1M updates take 31 min at the 544 updates/s
-#            per seed measured)
+#            FILES_AT/jax-cache.tgz -C .jax-cache (a cache of another card misses, harmlessly)
+#   calls 1-3 (carry [".whl", ".commit", ".jax-cache"], <the wheel install> first; issue 25):
+#            KILL_AFTER=75 VDI_CKPT_MINUTES=4 bash benchmarks/gpu_session.sh $OUT
+#            halfcheetah_vdi:470 in a 600-s call, then halfcheetah_vdi:480 on the warm machine
+#            (each resumes from ROOT/halfcheetah_vdi), then what is left less 90 s. At 37 train
+#            steps/s a session reaches about 450k updates per seed, past the exploration drop at
+#            250k: does every seed pass 0.8, or stay flat at 0.6? A machine taken back mid-chain
+#            takes the run's disk: commit what came back (stage.tgz every 60 s) and start over
+#            in the next session
+#   issue 24 (a session of its own, or what is left): vdi_chunk:300 (the runner's 2,000-step
+#            chunk against a 20-step chunk, one process), then vdi_profile:440 (the update's
+#            scopes, without command buffers)
+#   issue 23's item 3, UVD on the GPU (never measured): COLLAPSE_VARIANTS=uvd_preset
+#            COLLAPSE_CKPT_MINUTES=30 bash benchmarks/gpu_session.sh $OUT collapse:540, chained
+#            the same way (about 600k env steps per seed in a session at UVD's rate); the 1M mark
+#            of HER as two sets of 4 seeds, one per session: COLLAPSE_SEEDS=4 COLLAPSE_SEED=0
+#            (then 1) with COLLAPSE_VARIANTS=her_preset (1M fits when the first chunk makes
+#            >= 11.5 train steps/s); plot_fetch_seeds.py --run "her:preset=A+B" joins them
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
