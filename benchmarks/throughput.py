@@ -78,11 +78,12 @@ def compile_chunk(trainer, chunk: int):
 
 
 def warm_up(compiled, state):
-    """The state from which every timed train step makes all of its updates: chunks run until
-    every seed has started updating (the buffer past min_replay_size) and every `*_updated` flag
-    its learner logs is on in the chunk's last train step (past the burn-ins: VDI's critic waits
-    vdi.density_burnin updates and its actor actor_burnin, the flows alone learning before; a
-    rate timed inside them counts the flows' updates only), then one chunk more."""
+    """The state from which every timed train step is in the phase a run spends its time in:
+    chunks run until every seed has started updating (the buffer past min_replay_size) and
+    every `*_updated` flag its learner logs is on in the chunk's last train step (past the
+    burn-ins: VDI's critic waits vdi.density_burnin updates, its actor actor_burnin), then one
+    chunk more. Under the seed vmap a learner's conds are selects, so a burn-in computes the
+    skipped parts all the same; past it, what is timed is also what they produce."""
     while True:
         state, metrics = compiled(state)
         flags = [np.asarray(v)[:, -1] for k, v in metrics.items() if k.endswith("_updated")]

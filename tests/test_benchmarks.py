@@ -201,8 +201,8 @@ def test_gpu_session_refuses_bad_jobs_before_starting_any(tmp_path, jobs, messag
 
 def test_warm_up_passes_every_burn_in_so_timed_chunks_make_all_their_updates():
     """throughput.py and profile_step.py time chunks after `warm_up`: VDI's critic and actor
-    start only after their burn-ins, and a chunk timed before them measured the flows' updates
-    alone (the 2026-12-24 H200 rate, 544 updates/s per seed, against the 370 a full run makes)."""
+    start only after their burn-ins, and the timed chunks are past them, as most of a run is
+    (before, the warm-up stopped once the buffer passed min_replay_size)."""
     c, trainer = throughput.build("experiments/pointmass_vdi.py:smoke",
                                   ["vdi.density_burnin=20", "actor_burnin=30"], seeds=2, envs=4)
     compiled = trainer.sweep_chunk(5)
