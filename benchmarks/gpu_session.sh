@@ -23,8 +23,8 @@
 #                 with 3 seeds (issues 22 and 25; its console log and metrics come back)
 #   halfcheetah_vdi  the HalfCheetah VDI preset (vdi.actor_preactivation_l2 1e-3), 3 seeds (issue 25);
 #                 VDI_CKPT_MINUTES (default 1.5): its 1.5M-transition buffers make each checkpoint
-#                 large, and a SIGINT saves at the chunk's end anyway, so a chain of calls on one
-#                 warm machine needs none within a call
+#                 large, and a SIGINT saves at the chunk's end anyway (given KILL_AFTER for it),
+#                 so a chain of calls on one warm machine needs few within a call
 #   vdi_grid_a, vdi_grid_b  the 9-seed HalfCheetah VDI actor_preactivation_l2 grids (issue 25;
 #                 grid a's first 3 seeds are the preset, the authors' l2 = 0)
 #   vdi_rate      HalfCheetah VDI updates/s and cold compile_s at 3 seeds (issue 24):
@@ -45,7 +45,7 @@
 # env: ROOT (default /root), SMOKE=1 (smoke configs and tiny sizes: a CPU check of this script),
 # KILL_AFTER (default 30): seconds from a job's SIGINT to its SIGKILL; the SIGINT lets the chunk in
 # progress finish and save, so a job whose chunk takes longer needs more (HalfCheetah VDI's chunk
-# of 2,000 train steps takes about 40 s on an H100, then its evaluation and checkpoint)
+# of 2,000 train steps takes about 54 s on an H200, then its evaluation and checkpoint)
 #
 # A session's 30 device minutes, for example (after 2026-12-24 15:57's: the HalfCheetah VDI
 # preset reached 120k updates per seed, 0.67, 0.62 and 0.24, before its machine was taken back;
