@@ -35,8 +35,8 @@
 #                 process, XLA_FLAGS from VDI_FLAGS (default XLA's defaults)
 #   vdi_profile   a VDI train chunk's kernels and device time by named scope, HalfCheetah then
 #                 Humanoid, 3 seeds (issue 24): benchmarks/profile_step.py, PROFILE_FLAGS
-#   vdi_chunk     HalfCheetah VDI updates/s at 3 seeds in chunks of 20 and of 2000 train steps
-#                 (issue 24: the runner's rate against the benchmarks')
+#   vdi_chunk     HalfCheetah VDI updates/s at 3 seeds in chunks of 20 and of 2000 train steps,
+#                 the 20 before and after each 2000 (issue 24: benchmarks/chunk_phase.py)
 #   env_rate      locomotion env steps/s next to brax's (issue 24): benchmarks/env_throughput.py
 #
 # Lessons of the 2026-12-21 call (benchmarks/RESULTS.md, GPU ledger): five processes compiling at
@@ -62,9 +62,10 @@
 #            250k: does every seed pass 0.8, or stay flat at 0.6? A machine taken back mid-chain
 #            takes the run's disk: commit what came back (stage.tgz every 60 s) and start over
 #            in the next session
-#   issue 24 (a session of its own, or what is left): vdi_chunk:300 (the runner's 2,000-step
-#            chunk against a 20-step chunk, one process), then vdi_profile:440 (the update's
-#            scopes, without command buffers)
+#   issue 24 (a session of its own, or what is left): vdi_chunk:400 (the runner's 2,000-step
+#            chunk against a 20-step chunk before and after it, one process; about 64 + 40 s of
+#            compiles and 2 x 55 s of long chunks), then vdi_profile:440 (the update's scopes,
+#            without command buffers)
 #   issue 23's item 3, UVD on the GPU (never measured): COLLAPSE_VARIANTS=uvd_preset
 #            COLLAPSE_CKPT_MINUTES=30 bash benchmarks/gpu_session.sh $OUT collapse:540, chained
 #            the same way (about 600k env steps per seed in a session at UVD's rate); the 1M mark
@@ -177,16 +178,14 @@ job() {  # NAME SECONDS
           python3 benchmarks/profile_step.py --config "$(cfg "${task}_vdi")" \
           --seeds 3 "$@" --out "$stage/profile_vdi_$task.json"
       done ;;
-    vdi_chunk)  # HalfCheetah VDI at 3 seeds in chunks of 20 train steps, then of 2000 (the
-      # runner's eval_every), past the burn-ins: the runner made 37 train steps/s where a
-      # 20-step chunk made 50 (2026-12-24, H200); is it the chunk's length?
-      local sizes=(--envs 100 --set updates_per_train_step=10) chunks=(20:5 2000:1) spec
-      [ -n "$SMOKE" ] && sizes=(--envs 4 --set updates_per_train_step=2) chunks=(2:2 6:1)
-      for spec in "${chunks[@]}"; do
-        budget $((secs / 2)) python3 benchmarks/throughput.py --config "$(cfg halfcheetah_vdi)" \
-          --seeds 3 "${sizes[@]}" --chunk "${spec%%:*}" --repeats "${spec#*:}" \
-          --out "$stage/throughput_vdi_chunk.json" --append
-      done ;;
+    vdi_chunk)  # HalfCheetah VDI at 3 seeds in one process (benchmarks/chunk_phase.py): a
+      # 20-step chunk past the burn-ins, then twice a 2000-step chunk (the runner's eval_every)
+      # and the 20-step one after it. The runner made 37 train steps/s where a 20-step chunk just
+      # past the burn-ins made 50 (2026-12-24, H200): the chunk's length, or the phase?
+      local sizes=(--envs 100 --set updates_per_train_step=10 --short 20 --long 2000)
+      [ -n "$SMOKE" ] && sizes=(--envs 4 --set updates_per_train_step=2 --short 2 --long 6)
+      budget "$secs" python3 benchmarks/chunk_phase.py --config "$(cfg halfcheetah_vdi)" \
+        --seeds 3 "${sizes[@]}" --legs 2 --out "$stage/chunk_phase_vdi_halfcheetah.json" ;;
     env_rate)
       if [ -n "$SMOKE" ]; then set -- --envs HalfCheetah --batches 4 --steps 2 --no-latency
       else set -- --suite locomotion --batches 1 1024 8192; fi

@@ -1,4 +1,5 @@
-"""The pure parts of the benchmark scripts: throughput.py's variants and profile_step.py's
+"""The pure parts of the benchmark scripts: throughput.py's variants and warm-up, chunk_phase.py's
+legs, profile_step.py's
 attribution of device kernels to named scopes, plot_fetch_seeds.py's rows and collapse marks,
 plot_one_demo.py's rows, imitation_gait.py's speed, stride and closeness, program_size.py's
 rows."""
@@ -13,6 +14,7 @@ import pytest
 from conftest import REPO
 
 sys.path.insert(0, os.path.join(REPO, "benchmarks"))
+import chunk_phase  # noqa: E402
 import imitation_gait  # noqa: E402
 import plot_fetch_seeds  # noqa: E402
 import plot_one_demo  # noqa: E402
@@ -211,3 +213,21 @@ def test_warm_up_passes_every_burn_in_so_timed_chunks_make_all_their_updates():
     _, metrics = compiled(state)
     for flag in ("critic_updated", "actor_updated"):
         assert np.all(np.asarray(metrics[flag]) == 1.0), flag
+
+
+def test_chunk_phase_times_the_short_chunk_before_and_after_each_long_one(tmp_path):
+    """chunk_phase.py: short chunk past the burn-ins, then per leg a long chunk and the short
+    one again, each row naming how far the seeds had trained before it."""
+    out = tmp_path / "phase.json"
+    assert chunk_phase.main(["--config", "experiments/pointmass_vdi.py:smoke", "--seeds", "2",
+                             "--envs", "4", "--set", "actor_burnin=30", "--short", "2",
+                             "--long", "6", "--legs", "2", "--repeats", "2",
+                             "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["leg"], r["chunk"]) for r in rows] == [(0, 2), (1, 6), (1, 2), (2, 6), (2, 2)]
+    before = [r["updates_per_seed_before"] for r in rows]
+    assert before[0] >= 30  # past the actor's burn-in
+    # each timing starts where the one before it left: 2 short chunks (2 x 2 train steps) or one
+    # long one (6) later, at 4 updates per train step (throughput.build: one per env step)
+    assert np.diff(before).tolist() == [16, 24, 16, 24]
+    assert all(r["updates_per_s_per_seed"] > 0 and r["stored_per_seed_before"] > 0 for r in rows)
