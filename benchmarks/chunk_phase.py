@@ -18,9 +18,7 @@ one long chunk) and the rates, beside throughput.py's header fields.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import time
 
 import jax
 import numpy as np
@@ -34,13 +32,8 @@ def timed(compiled, state, repeats: int):
     per seed before them: the fewest over the seeds)."""
     updates = int(np.min(np.asarray(state.updates)))
     stored = int(np.min(np.asarray(jax.vmap(buffers.size)(state.buffer))))
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        state, _ = compiled(state)
-        jax.block_until_ready(state)
-        times.append(time.perf_counter() - start)
-    return state, float(np.median(times)), updates, stored
+    state, seconds, _ = throughput.run_chunks(compiled, state, repeats)
+    return state, seconds, updates, stored
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,10 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     c, trainer = throughput.build(args.config, args.set, args.seeds, args.envs)
     short, short_compile_s = throughput.compile_chunk(trainer, args.short)
     long, long_compile_s = throughput.compile_chunk(trainer, args.long)
-    header = {"device": jax.devices()[0].device_kind, "jax": jax.__version__,
-              "commit": throughput.commit(),
-              "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d"),
-              "config": args.config, "overrides": args.set, "seeds": args.seeds,
+    header = {**throughput.header(args.config), "overrides": args.set, "seeds": args.seeds,
               "envs_per_seed": args.envs, "updates_per_train_step": c.updates_per_train_step,
               "matmul_precision": c.matmul_precision,
               "compile_s": {str(args.short): short_compile_s, str(args.long): long_compile_s}}

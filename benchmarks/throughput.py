@@ -53,6 +53,13 @@ def commit() -> str:
         return "unknown"
 
 
+def header(config_path: str) -> dict:
+    """The fields every row of a measurement shares: device, jax, commit, date, config."""
+    return {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "commit": commit(),
+            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d"),
+            "config": config_path}
+
+
 def parse_variant(text: str) -> tuple[str, list[str]]:
     """"name:key=value,key=value" -> (name, ["key=value", ...]); "name" alone: no overrides."""
     name, _, rest = text.partition(":")
@@ -93,20 +100,26 @@ def warm_up(compiled, state):
     return jax.block_until_ready(state)
 
 
-def time_chunks(trainer, compiled, repeats: int) -> tuple[float, bool]:
-    """Median seconds of `repeats` chunks after `warm_up` and whether the losses stayed
-    finite."""
-    state = warm_up(compiled, train.init_seeds(trainer))
+def run_chunks(compiled, state, repeats: int):
+    """(state after `repeats` chunks, the median seconds of one, the last chunk's metrics)."""
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         state, metrics = compiled(state)
         jax.block_until_ready(state)
         times.append(time.perf_counter() - start)
+    return state, float(np.median(times)), metrics
+
+
+def time_chunks(trainer, compiled, repeats: int) -> tuple[float, bool]:
+    """Median seconds of `repeats` chunks after `warm_up` and whether the losses stayed
+    finite."""
+    state, seconds, metrics = run_chunks(compiled, warm_up(compiled, train.init_seeds(trainer)),
+                                         repeats)
     finite = all(bool(np.all(np.isfinite(np.asarray(v)))) for k, v in metrics.items()
                  if k.endswith("_loss") or k.endswith("_nll"))
     del state
-    return float(np.median(times)), finite
+    return seconds, finite
 
 
 def row(c, variant: str, overrides: list[str], chunk: int, compile_s: float, seconds: float,
@@ -168,10 +181,7 @@ def main():
                   f"{r['updates_per_s_per_seed']:10.0f} "
                   f"{(r['peak_memory_bytes'] or 0) / 2**20:9.0f}{'' if finite else '  NON-FINITE'}",
                   flush=True)
-    header = {"device": device, "jax": jax.__version__, "commit": commit(),
-              "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d"),
-              "config": args.config}
-    rows = [{**header, **r} for r in rows]
+    rows = [{**header(args.config), **r} for r in rows]
     if args.append and os.path.exists(args.out):
         with open(args.out) as f:
             rows = json.load(f)["rows"] + rows
