@@ -35,6 +35,7 @@
 #                 process, XLA_FLAGS from VDI_FLAGS (default XLA's defaults)
 #   vdi_profile   a VDI train chunk's kernels and device time by named scope, HalfCheetah then
 #                 Humanoid, 3 seeds (issue 24): benchmarks/profile_step.py, PROFILE_FLAGS
+#   imitation_profile  the same for BC, then GAIL, on HalfCheetah, 3 seeds (issue 24)
 #   vdi_chunk     HalfCheetah VDI updates/s at 3 seeds in chunks of 20 and of 2000 train steps,
 #                 the 20 before and after each 2000 (issue 24: benchmarks/chunk_phase.py)
 #   env_rate      locomotion env steps/s next to brax's (issue 24): benchmarks/env_throughput.py
@@ -75,7 +76,7 @@
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
-JOBS=" humanoid_ppo humanoid_vdi halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_rate vdi_ls vdi_profile vdi_chunk env_rate "
+JOBS=" humanoid_ppo humanoid_vdi halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_rate vdi_ls vdi_profile imitation_profile vdi_chunk env_rate "
 for spec in "$@"; do  # every job checked before any starts
   name=${spec%%:*}; secs=${spec#*:}
   [[ $JOBS == *" $name "* ]] || {
@@ -177,6 +178,18 @@ job() {  # NAME SECONDS
         XLA_FLAGS=${PROFILE_FLAGS---xla_gpu_enable_command_buffer=} budget $((secs / 2)) \
           python3 benchmarks/profile_step.py --config "$(cfg "${task}_vdi")" \
           --seeds 3 "$@" --out "$stage/profile_vdi_$task.json"
+      done ;;
+    imitation_profile)  # the same for BC, then GAIL, on HalfCheetah at 3 seeds (issue 24),
+      # half the budget each: BC with VDI's 100 envs and 10 updates per train step, GAIL with
+      # its 256 envs, a train step one PPO iteration (64 env steps per env)
+      local spec cfgname sizes
+      for spec in "bc:--envs 100 --set updates_per_train_step=10 --chunk 20" \
+                  "gail:--envs 256 --chunk 5"; do
+        cfgname=${spec%%:*}; read -r -a sizes <<< "${spec#*:}"
+        [ -n "$SMOKE" ] && sizes=(--envs 4 --chunk 2)
+        XLA_FLAGS=${PROFILE_FLAGS---xla_gpu_enable_command_buffer=} budget $((secs / 2)) \
+          python3 benchmarks/profile_step.py --config "$(cfg "halfcheetah_$cfgname")" \
+          --seeds 3 "${sizes[@]}" --out "$stage/profile_${cfgname}_halfcheetah.json"
       done ;;
     vdi_chunk)  # HalfCheetah VDI at 3 seeds in one process (benchmarks/chunk_phase.py): a
       # 20-step chunk past the burn-ins, then twice a 2000-step chunk (the runner's eval_every)
