@@ -55,6 +55,9 @@
 #   here:    git rev-parse --short HEAD > .commit; the last session's compile cache, if it
 #            brought one back: rm -rf .jax-cache && mkdir .jax-cache && tar xzf
 #            FILES_AT/jax-cache.tgz -C .jax-cache (a cache of another card misses, harmlessly)
+#   (2026-12-24 18:31's call ran vdi_profile beside halfcheetah_vdi: the run's chunks slowed to 27
+#   train steps/s, its last chunk overran KILL_AFTER, and the profile came back empty. Run the
+#   VDI chain alone.)
 #   calls 1-3 (carry [".whl", ".commit", ".jax-cache"], <the wheel install> first; issue 25):
 #            KILL_AFTER=75 VDI_CKPT_MINUTES=4 bash benchmarks/gpu_session.sh $OUT
 #            halfcheetah_vdi:470 in a 600-s call, then halfcheetah_vdi:480 on the warm machine
@@ -170,9 +173,11 @@ job() {  # NAME SECONDS
     vdi_profile)  # where a VDI update's device time and kernels go, by named scope
       # (benchmarks/profile_step.py): HalfCheetah, then Humanoid, half the budget each, under
       # PROFILE_FLAGS (default: no command buffers, whose kernels carry no op name, so XLA's
-      # defaults left 94% of the 2026-12-24 profile unattributed)
+      # defaults left 94% of the 2026-12-24 profile unattributed); 5-step chunks, since without
+      # command buffers a 20-step chunk's perfetto JSON was still being written after 235 s
+      # (benchmarks/RESULTS.md, "The preset from scratch a third time")
       if [ -n "$SMOKE" ]; then set -- --envs 4 --set updates_per_train_step=2 --chunk 2
-      else set -- --envs 100 --set updates_per_train_step=10 --chunk 20; fi
+      else set -- --envs 100 --set updates_per_train_step=10 --chunk 5; fi
       local task
       for task in halfcheetah humanoid; do
         XLA_FLAGS=${PROFILE_FLAGS---xla_gpu_enable_command_buffer=} budget $((secs / 2)) \
@@ -183,8 +188,8 @@ job() {  # NAME SECONDS
       # half the budget each: BC with VDI's 100 envs and 10 updates per train step, GAIL with
       # its 256 envs, a train step one PPO iteration (64 env steps per env)
       local spec cfgname sizes
-      for spec in "bc:--envs 100 --set updates_per_train_step=10 --chunk 20" \
-                  "gail:--envs 256 --chunk 5"; do
+      for spec in "bc:--envs 100 --set updates_per_train_step=10 --chunk 5" \
+                  "gail:--envs 256 --chunk 2"; do
         cfgname=${spec%%:*}; read -r -a sizes <<< "${spec#*:}"
         [ -n "$SMOKE" ] && sizes=(--envs 4 --chunk 2)
         XLA_FLAGS=${PROFILE_FLAGS---xla_gpu_enable_command_buffer=} budget $((secs / 2)) \
