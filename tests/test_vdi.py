@@ -293,11 +293,12 @@ def test_a_saturated_actor_comes_back_only_with_the_preactivation_penalty(l2):
     state = state.replace(actor=actor)
     obs = jax.random.uniform(jax.random.key(4), (8, 2), minval=-1.0, maxval=1.0)
     _, draw = _one_batch(obs=obs, action=jnp.zeros((8, 2)), next_obs=obs)
-    update = jax.jit(lambda state, keys, i: learner.update(state, draw, keys, i))
+    update = jax.jit(lambda state, keys, i: learner.update(state, draw, keys, i)[0])
+    diagnose = jax.jit(lambda state: learner.diagnose(state, draw, jax.random.key(0)))
     metrics = []
-    for i in range(100):
-        state, m = update(state, tuple(jax.random.split(jax.random.key(i), 3)), jnp.int32(i))
-        metrics.append(float(m["action_saturation"]))
+    for i in range(100):  # the saturation before each update
+        metrics.append(float(diagnose(state)["action_saturation"]))
+        state = update(state, tuple(jax.random.split(jax.random.key(i), 3)), jnp.int32(i))
     assert metrics[0] == 1.0
     bias = state.actor["MLP_0"][last]["bias"]
     if l2 == 0.0:  # tanh' == 0: no step at all
@@ -305,6 +306,58 @@ def test_a_saturated_actor_comes_back_only_with_the_preactivation_penalty(l2):
         assert metrics[-1] == 1.0
     else:  # inwards at about lr per step (RMSprop), both components
         assert float(jnp.max(jnp.abs(bias))) < 10.0 - 0.03
+
+
+def _train_steps(trainer, steps):
+    """The single-seed TrainStates before and after each of `steps` train steps, and the
+    metrics of each."""
+    step = jax.jit(trainer.train_step)
+    states, metrics = [trainer.init(jax.random.key(3))], []
+    for _ in range(steps):
+        state, m = step(states[-1])
+        states.append(state)
+        metrics.append(m)
+    return states, metrics
+
+
+def test_refresh_falls_on_the_multiples_of_its_period_once_per_train_step():
+    """F', d' and the demo weights are refreshed (`before_updates`) exactly at the train steps
+    whose first update index is a multiple of vdi.target_period, to the flows of that moment,
+    and stay frozen in between (2 updates per train step, period 4: every second train step)."""
+    c = _pointmass_vdi(**{"updates_per_train_step": 2, "vdi.target_period": 4,
+                          "vdi.target_period_early": 4, "min_replay_size": 8,
+                          "vdi.density_burnin": 0, "actor_burnin": 0, "batch_size": 8})
+    states, _ = _train_steps(train.make_train(c), 8)
+    refreshed = 0
+    for before, after in zip(states[:-1], states[1:]):
+        n = int(before.updates)
+        if int(after.updates) == n:  # the buffer still filling: no updates
+            continue
+        want = before.learner.flows if n % 4 == 0 else before.learner.target_flows
+        refreshed += n % 4 == 0
+        jax.tree.map(np.testing.assert_array_equal, after.learner.target_flows, want)
+    assert refreshed >= 2
+
+
+def test_diagnostics_change_nothing_the_learner_trains_on():
+    """`diagnose` (the action diagnostics, once per train step after its updates) draws with a
+    key off the trainer's stream: the same train steps without it give bit-identical states;
+    its metrics are in every train step's."""
+    import dataclasses
+    c = _pointmass_vdi(**{"min_replay_size": 8, "vdi.density_burnin": 0, "actor_burnin": 0,
+                          "batch_size": 8})
+    trainer = train.make_train(c)
+    without = dataclasses.replace(trainer, learner=dataclasses.replace(trainer.learner,
+                                                                       diagnose=None))
+    states, metrics = _train_steps(trainer, 3)
+    plain, plain_metrics = _train_steps(without, 3)
+    same = lambda x, y: np.testing.assert_array_equal(*(
+        jax.random.key_data(v) if jnp.issubdtype(v.dtype, jax.dtypes.prng_key) else v
+        for v in (x, y)))
+    jax.tree.map(same, states[-1], plain[-1])
+    assert set(vdi.DIAGNOSTIC_METRICS) <= set(metrics[-1])
+    assert not set(vdi.DIAGNOSTIC_METRICS) & set(plain_metrics[-1])
+    assert 0.0 <= float(metrics[-1]["action_saturation"]) <= 1.0
 
 
 def test_missing_demonstration_file_is_one_line_before_compiling(tmp_path):
@@ -330,6 +383,8 @@ def test_missing_demonstration_file_is_one_line_before_compiling(tmp_path):
     ("vdi.critic_loss", "l1", "huber, squared"),
     ("vdi.temporal_smoothing", 1.0, "[0, 1)"),
     ("vdi.target_period", 0, "a positive integer"),
+    ("vdi.target_period_early", 501, "a multiple of updates_per_train_step=2"),
+    ("vdi.target_period", 5, "a multiple of updates_per_train_step=2"),
 ])
 def test_config_validation_names_the_field(field, value, accepted):
     c = _experiment("pointmass_vdi")

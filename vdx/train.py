@@ -16,10 +16,12 @@ are leaves of the state, so one compile serves a grid of settings as well as of 
 Data path of one train_step (all on the device):
   rollout k steps of N envs (the learner's behaviour policy + Gaussian noise, automatic full
   resets) -> buffer.add (a `Transition` per env; the recent window is a view of the buffer)
-  -> u updates, each `learner.update(learner_state, draw, keys, update_index)`, where `draw`
+  -> u updates (after the learner's optional `before_updates`), each
+  `learner.update(learner_state, draw, keys, update_index)`, where `draw`
   samples the batches the learner declared (`learner.samples`); an on-policy learner declares
   `Sample(rollout=True)` and gets this train step's k x N steps (`Rollout`: time-major, done
-  flags, its own behaviour policy's extras, `Learner.behaviour`) instead of replay samples.
+  flags, its own behaviour policy's extras, `Learner.behaviour`) instead of replay samples;
+  then the learner's optional `diagnose` on the updated state.
 The trainer knows nothing of a learner but the `Learner` interface (vdx/agents/base.py).
 A seed whose declared losses or parameters turn non-finite is frozen: its learner state stops
 changing and `diverged`, `diverged_iteration` and `diverged_loss` record when and which loss.
@@ -44,6 +46,9 @@ from vdx.agents.base import Learner, Rollout, Transition
 
 # Sweepable hyper-parameters the trainer itself owns (name -> config field of the default).
 TRAINER_HYPERPARAMETERS = {"exploration_noise": "exploration_noise"}
+# `Learner.diagnose`'s key: jax.random.fold_in(TrainState.key, DIAGNOSE_STREAM), off the stream
+# the updates split, so the diagnostics change nothing a learner trains on
+DIAGNOSE_STREAM = 0x0D1A6
 
 
 def hyperparameter_fields(learner_name: str) -> dict[str, str]:
@@ -305,10 +310,18 @@ class Trainer:
         c = self.config
 
         def run(state):
+            if self.learner.before_updates is not None:
+                state = state.replace(learner=self.learner.before_updates(state.learner,
+                                                                          state.updates))
             state, metrics = jax.lax.scan(functools.partial(self._update, rollout=rollout),
                                           state, None, length=c.updates_per_train_step,
                                           unroll=c.update_unroll)
-            return state, self.learner.summarize(metrics)
+            metrics = self.learner.summarize(metrics)
+            if self.learner.diagnose is not None:  # a key off the stream: training unchanged
+                key = jax.random.fold_in(state.key, DIAGNOSE_STREAM)
+                metrics = {**metrics, **self.learner.diagnose(
+                    state.learner, self._draw(state.buffer, rollout), key)}
+            return state, metrics
 
         def skip(state):
             shapes = jax.eval_shape(run, state)[1]

@@ -25,6 +25,15 @@ the `Learner` fields below and never branches on a learner's name.
 - `losses`: names of `update`'s metrics that must stay finite (a non-finite one freezes the
   seed; the trainer reports which).
 - `summarize(metrics stacked over the updates of one train step) -> dict of scalars`.
+- optional `before_updates(learner_state, update_index) -> learner_state`: run once per train
+  step before its u updates, `update_index` the count of updates done before them (a multiple
+  of u): work due at update indices that are multiples of a period that u divides (VDI's
+  refresh of its target flows), which in `update` would be computed at every update (under the
+  seed vmap a cond computes both branches).
+- optional `diagnose(learner_state, draw, key) -> dict of scalars`: metrics computed once per
+  train step after its updates (merged into the summarized ones), for diagnostics too costly to
+  compute at every update; `key` is derived from the trainer's key without advancing it, so a
+  learner's training is the same with or without them.
 - optional `exploration_noise(sigma, updates) -> sigma`: the behaviour noise after `updates`
   gradient updates, given the configured (sweepable) sigma (a schedule; None: sigma throughout).
 - optional `behaviour(learner_state, obs, goal, key) -> (action, extras)`: the learner's own
@@ -116,6 +125,8 @@ class Learner:
     exploration_noise: Callable[[jax.Array, jax.Array], jax.Array] | None = None
     evaluate: Callable[[Any, Mapping[str, jax.Array]], dict] | None = None
     behaviour: Callable[[Any, jax.Array, jax.Array, jax.Array], tuple] | None = None
+    before_updates: Callable[[Any, jax.Array], Any] | None = None
+    diagnose: Callable[[Any, Callable, jax.Array], dict] | None = None
 
     @property
     def uses_rollout(self) -> bool:

@@ -78,9 +78,9 @@ HYPERPARAMETERS = {"actor_lr": "actor_lr", "critic_lr": "critic_lr", "flow_lr": 
 # episode's first half (the fixed point's truncation at T weighs gamma^(T/2) there)
 VALUE_CHECK_GOAL_STRIDE = 5
 VALUE_CHECK_TIME_STRIDE = 10
-# The actor update's metrics (`action_diagnostics`: on the first DIAGNOSTIC_ROWS of its batch)
-ACTOR_METRICS = ("actor_loss", "action_saturation", "q_outward_fraction",
-                 "density_outward_fraction")
+# The actor update's metrics; `diagnose`'s, once per train step on DIAGNOSTIC_ROWS transitions
+ACTOR_METRICS = ("actor_loss",)
+DIAGNOSTIC_METRICS = ("action_saturation", "q_outward_fraction", "density_outward_fraction")
 DIAGNOSTIC_ROWS = 32
 SATURATED_ACTION = math.tanh(networks.SATURATION_PREACTIVATION)  # |a| beyond: slope < 0.01
 
@@ -220,11 +220,19 @@ def refresh_period(update_index: jax.Array, v: ml_collections.ConfigDict) -> jax
 # ================================================================================ the learner
 def validate(config: ml_collections.ConfigDict) -> None:
     """VDI's rule beyond the fields' own (`vdx.train.validate` calls it): the flows' window is a
-    view of the replay buffer, so at most replay_size; ConfigError."""
+    view of the replay buffer, so at most replay_size; the refresh is checked once per train
+    step (`before_updates`), so its periods are multiples of updates_per_train_step;
+    ConfigError."""
     if config.vdi.density_window > config.replay_size:
         config_lib.fail("vdi.density_window", config.vdi.density_window,
                         f"accepted: at most replay_size={config.replay_size} (the window is a "
                         f"view of the buffer)")
+    u = config.updates_per_train_step
+    for field in ("target_period", "target_period_early"):
+        if config.vdi[field] % u:
+            config_lib.fail(f"vdi.{field}", config.vdi[field],
+                            f"accepted: a multiple of updates_per_train_step={u} (the refresh "
+                            f"is checked once per train step)")
 
 
 def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
@@ -278,7 +286,7 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
                             hidden_sizes=tuple(v.flow_hidden)),
         }
         copy = lambda tree: jax.tree.map(jnp.copy, tree)
-        return State(
+        return refreshed(State(
             actor=actor_params, target_actor=copy(actor_params), critic=critic_params,
             target_critic=copy(critic_params), flows=flow_params,
             target_flows=copy(flow_params),
@@ -290,17 +298,24 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
                                              hparams["flow_lr"]),
             demo_weights=jnp.ones((num_demos,), jnp.float32),
             norm_low=jnp.asarray(low), norm_high=jnp.asarray(high),
-            actor_preactivation_l2=hparams["actor_preactivation_l2"])
+            actor_preactivation_l2=hparams["actor_preactivation_l2"]))
 
-    def refresh(state: State, update_index):
-        """F', d' <- F, d and the demo weights from d', every refresh_period updates."""
-        def do(state):
-            target = jax.tree.map(jnp.copy, state.flows)
-            density = jnp.exp(log_density(target["d"], norm(state, raw_demos), None, fp))
-            return state.replace(target_flows=target,
-                                 demo_weights=demo_weights(density, v.density_factor))
-        return jax.lax.cond(update_index % refresh_period(update_index, v) == 0, do,
-                            lambda s: s, state)
+    def refreshed(state: State) -> State:
+        """F', d' <- F, d and the demo weights from d'."""
+        target = jax.tree.map(jnp.copy, state.flows)
+        density = jnp.exp(log_density(target["d"], norm(state, raw_demos), None, fp))
+        return state.replace(target_flows=target,
+                             demo_weights=demo_weights(density, v.density_factor))
+
+    def before_updates(state: State, update_index):
+        """The refresh of F', d' and the demo weights at every update index that is a multiple
+        of refresh_period (Alg. 2's target networks), checked once per train step at its first
+        update: `validate` makes the periods multiples of updates_per_train_step, so no
+        multiple falls inside a train step. (Under the seed vmap the cond is a select, so this
+        computes the refresh once per train step instead of once per update.)"""
+        with jax.named_scope("density_refresh"):
+            return jax.lax.cond(update_index % refresh_period(update_index, v) == 0,
+                                refreshed, lambda s: s, state)
 
     def flow_update(state: State, draw, key):
         sample_key, noise_key = jax.random.split(key)
@@ -364,16 +379,23 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         with jax.named_scope("actor_step"):
             params, opt, value, a = optim.gradient_step(loss, state.actor, state.actor_opt,
                                                         actor_optimizer)
-        with jax.named_scope("action_diagnostics"):
-            metrics = {"actor_loss": value,
-                       **action_diagnostics(s[:DIAGNOSTIC_ROWS], a[:DIAGNOSTIC_ROWS],
-                                            goal[:DIAGNOSTIC_ROWS], state)}
         with jax.named_scope("target_update"):
             target_actor = optim_polyak(state.target_actor, params, c.tau)
-        return state.replace(actor=params, actor_opt=opt, target_actor=target_actor), metrics
+        return (state.replace(actor=params, actor_opt=opt, target_actor=target_actor),
+                {"actor_loss": value})
+
+    def diagnose(state: State, draw, key):
+        """`action_diagnostics` once per train step, after its updates: pi(s) on DIAGNOSTIC_ROWS
+        replay states, with goals drawn by the demo weights as the actor's are."""
+        sample_key, goal_key = jax.random.split(key)
+        with jax.named_scope("action_diagnostics"):
+            s = norm(state, draw("critic", sample_key).obs[:DIAGNOSTIC_ROWS])
+            goal = norm(state, raw_demos)[jax.random.categorical(
+                goal_key, jnp.log(state.demo_weights), shape=(s.shape[0],))]
+            return action_diagnostics(s, policy(state.actor, s), goal, state)
 
     def action_diagnostics(s, a, goal, state: State):
-        """Where the policy's actions go (before this update's step): `action_saturation`, the
+        """Where the policy's actions go: `action_saturation`, the
         fraction of pi(s)'s components beyond tanh(3) (slope of tanh below 0.01; at exactly
         +-1 in float32 the actor's gradient is 0); `q_outward_fraction` and
         `density_outward_fraction`, the fraction of components where the gradient of Q_1 (what
@@ -388,8 +410,6 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
 
     def update(state: State, draw, keys, update_index):
         flow_key, critic_key, actor_key = keys
-        with jax.named_scope("density_refresh"):
-            state = refresh(state, update_index)
         with jax.named_scope("flow_step"):
             state, metrics = flow_update(state, draw, flow_key)
         sample_key, uniform_key, noise_key = jax.random.split(critic_key, 3)
@@ -487,6 +507,7 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         name="vdi", samples=samples,
         losses=("flow_loss", "critic_loss", "actor_loss"),
         init=init, update=update, act=act, summarize=summarize,
+        before_updates=before_updates, diagnose=diagnose,
         exploration_noise=exploration,
         evaluate=evaluate)
 
