@@ -17,7 +17,7 @@ import pytest
 from conftest import REPO, run_cli
 from conftest import experiment as _experiment
 
-from vdx import buffers, flows, networks, train
+from vdx import buffers, flows, networks, optim, train
 from vdx import config as config_lib
 from vdx import demofile
 from vdx.agents import imitation, vdi
@@ -72,6 +72,49 @@ def test_future_density_is_the_mean_logit_density_of_the_displacement_at_s_a():
     a = jnp.array([[0.2, -0.7]])
     want = np.exp(_log_normal_mean(goal - s))
     np.testing.assert_allclose(vdi.future_density(flow, goal, s, a), want, rtol=1e-5)
+
+
+def test_flows_paired_take_the_steps_of_the_two_flows_and_d_ignores_the_context():
+    """`pair_flows`: F and d stepped as one vmapped pair (`paired_log_density`) take the steps
+    the two separate flows take under VDI's optimiser (torch's RMSprop with weight decay); d's
+    zero context rows get zero gradients and stay zero, and `unpair_flows` gives d back."""
+    x_dim, context_dim = 3, 5
+    f_key, d_key, data_key = jax.random.split(jax.random.key(0), 3)
+    both = {"F": flows.init(f_key, x_dim, context_dim, num_layers=3, hidden_sizes=(8,)),
+            "d": flows.init(d_key, x_dim, 0, num_layers=3, hidden_sizes=(8,))}
+    optimizer = optim.make_optimizer("rmsprop_torch", 1e-2, 1e-3)
+    ky, kc = jax.random.split(data_key)
+    ys = jax.random.normal(ky, (6, 16, x_dim))
+    contexts = jax.random.normal(kc, (6, 16, context_dim))
+
+    def separate(p, y, ctx):
+        log_f = vdi.log_density(p["F"], y, ctx)
+        log_d = vdi.log_density(p["d"], y, None)
+        return -jnp.mean(log_f) - jnp.mean(log_d), jnp.stack([-jnp.mean(log_f), -jnp.mean(log_d)])
+
+    def paired(p, y, ctx):
+        nll = -jnp.mean(vdi.paired_log_density(p, y, ctx, y), axis=-1)
+        return jnp.sum(nll), nll
+
+    def train(loss, params):
+        opt_state, nlls = optimizer.init(params), []
+        for y, ctx in zip(ys, contexts):
+            params, opt_state, _, nll = optim.gradient_step(lambda p: loss(p, y, ctx), params,
+                                                            opt_state, optimizer)
+            nlls.append(nll)
+        return params, np.stack(nlls)
+
+    apart, nll_apart = train(separate, both)
+    pair, nll_pair = train(paired, vdi.pair_flows(both["F"], both["d"]))
+    np.testing.assert_allclose(nll_pair, nll_apart, rtol=1e-5, atol=1e-6)
+    assert np.all(np.diff(nll_apart, axis=0) != 0)  # both flows moved
+    for mlp in pair.layers:
+        np.testing.assert_array_equal(mlp[0]["w"][1, x_dim:], 0.0)  # d's context rows
+    back = vdi.unpair_flows(pair)
+    for name in ("F", "d"):
+        assert jax.tree.structure(back[name]) == jax.tree.structure(apart[name])
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6),
+                     back[name], apart[name])
 
 
 def test_demo_weights_are_bounded_inverse_relative_densities():
@@ -333,7 +376,8 @@ def test_refresh_falls_on_the_multiples_of_its_period_once_per_train_step():
         n = int(before.updates)
         if int(after.updates) == n:  # the buffer still filling: no updates
             continue
-        want = before.learner.flows if n % 4 == 0 else before.learner.target_flows
+        want = (vdi.unpair_flows(before.learner.flows) if n % 4 == 0
+                else before.learner.target_flows)
         refreshed += n % 4 == 0
         jax.tree.map(np.testing.assert_array_equal, after.learner.target_flows, want)
     assert refreshed >= 2

@@ -11,7 +11,8 @@ trained on the agent's own recent experience (the short replay window), with ave
     eps ~ N(0, spatial_smoothing^2 I),  k ~ truncated geometric with ratio gamma^N on [0, T)
 
 (T = min(sequence_length, steps stored ahead); the authors' offset sampler with
-`discount_factor ** state_dim`; `vdx.buffers.sample_future` with gamma = gamma^N). The twin
+`discount_factor ** state_dim`; `vdx.buffers.sample_future` with gamma = gamma^N). Both flows are
+kept as one pair with a leading axis of 2 and stepped in one vmap (`pair_flows`). The twin
 critics Q_i(s, a; s_bar) (input [s, a, s_bar - s]) regress, for demonstrated s_bar drawn
 uniformly, towards the density-bounded target (eqs. 3-4 with temporal smoothing, appendix B.2;
 the authors' form, ../shared/docs/vdi-spec.md section 4):
@@ -103,6 +104,42 @@ def future_density(flow: flows.FlowParams, goal: jax.Array, state: jax.Array,
     """f = exp(mean-logit log F(s_bar - s | s, a))."""
     return jnp.exp(log_density(flow, goal - state, jnp.concatenate([state, action], -1),
                                precision))
+
+
+def pair_flows(future: flows.FlowParams, state_density: flows.FlowParams) -> flows.FlowParams:
+    """F and d as one flow with a leading axis of 2 (F, then d), so that one vmapped step trains
+    both: half the kernels of two steps, which at VDI's sizes is what a step costs
+    (benchmarks/RESULTS.md, "VDI's two flows as one vmapped pair"). d takes F's context through
+    first-layer rows of zeros; their gradient is zero, so RMSprop (its weight decay too) keeps
+    them zero and d stays unconditional. Both flows have the same masks, layers and widths."""
+    if future.masks != state_density.masks:
+        raise ValueError("pair_flows: F and d must have the same coupling masks")
+    context_dim = future.layers[0][0]["w"].shape[0] - state_density.layers[0][0]["w"].shape[0]
+    padded = [[dict(layer) for layer in mlp] for mlp in state_density.layers]
+    for mlp in padded:
+        w = mlp[0]["w"]
+        mlp[0]["w"] = jnp.concatenate([w, jnp.zeros((context_dim, w.shape[1]), w.dtype)])
+    return jax.tree.map(lambda f, d: jnp.stack([f, d]), future,
+                        flows.FlowParams(layers=padded, masks=state_density.masks))
+
+
+def unpair_flows(pair: flows.FlowParams) -> dict:
+    """{"F": F, "d": d} of `pair_flows`'s pair, d without its zero context rows."""
+    future = jax.tree.map(lambda p: p[0], pair)
+    state_density = jax.tree.map(lambda p: p[1], pair)
+    x_dim = len(pair.masks[0])
+    layers = [[dict(layer) for layer in mlp] for mlp in state_density.layers]
+    for mlp in layers:
+        mlp[0]["w"] = mlp[0]["w"][:x_dim]
+    return {"F": future, "d": flows.FlowParams(layers=layers, masks=pair.masks)}
+
+
+def paired_log_density(pair: flows.FlowParams, future_x: jax.Array, context: jax.Array,
+                       state_x: jax.Array, precision: str = "global") -> jax.Array:
+    """(2, ...) averaged logits log F(future_x | context) and log d(state_x), both flows of
+    `pair_flows`'s pair in one vmap (d's context is zeros, which its zero rows ignore)."""
+    return jax.vmap(lambda p, x, ctx: log_density(p, x, ctx, precision))(
+        pair, jnp.stack([future_x, state_x]), jnp.stack([context, jnp.zeros_like(context)]))
 
 
 def critic_target(td: jax.Array, density: jax.Array, temporal_smoothing: float) -> jax.Array:
@@ -199,8 +236,8 @@ class State:
     target_actor: Any  # pi', the behaviour and evaluation policy (the authors')
     critic: Any  # twin Q(s, a; s_bar)
     target_critic: Any
-    flows: dict  # {"F": F(s_bar - s | s, a), "d": d(s_bar)}
-    target_flows: dict  # the frozen F', d'
+    flows: flows.FlowParams  # F(s_bar - s | s, a) and d(s_bar) as one pair (`pair_flows`)
+    target_flows: dict  # the frozen {"F": F', "d": d'} (`unpair_flows`)
     actor_opt: Any
     critic_opt: Any
     flow_opt: Any  # one optimiser over both flows (the authors')
@@ -279,17 +316,15 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         a = jnp.zeros((env.action_size,), jnp.float32)
         actor_params = actor.init(actor_key, s)["params"]
         critic_params = critic.init(critic_key, s, a, s)["params"]
-        flow_params = {
-            "F": flows.init(f_key, n, n + env.action_size, num_layers=v.flow_layers,
-                            hidden_sizes=tuple(v.flow_hidden)),
-            "d": flows.init(d_key, n, 0, num_layers=v.flow_layers,
-                            hidden_sizes=tuple(v.flow_hidden)),
-        }
+        flow_params = pair_flows(
+            flows.init(f_key, n, n + env.action_size, num_layers=v.flow_layers,
+                       hidden_sizes=tuple(v.flow_hidden)),
+            flows.init(d_key, n, 0, num_layers=v.flow_layers, hidden_sizes=tuple(v.flow_hidden)))
         copy = lambda tree: jax.tree.map(jnp.copy, tree)
         return refreshed(State(
             actor=actor_params, target_actor=copy(actor_params), critic=critic_params,
             target_critic=copy(critic_params), flows=flow_params,
-            target_flows=copy(flow_params),
+            target_flows=unpair_flows(flow_params),
             actor_opt=optim.set_learning_rate(actor_optimizer.init(actor_params),
                                               hparams["actor_lr"]),
             critic_opt=optim.set_learning_rate(critic_optimizer.init(critic_params),
@@ -302,7 +337,7 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
 
     def refreshed(state: State) -> State:
         """F', d' <- F, d and the demo weights from d'."""
-        target = jax.tree.map(jnp.copy, state.flows)
+        target = unpair_flows(state.flows)
         density = jnp.exp(log_density(target["d"], norm(state, raw_demos), None, fp))
         return state.replace(target_flows=target,
                              demo_weights=demo_weights(density, v.density_factor))
@@ -326,8 +361,8 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         d_on = y if v.state_density_on == "future" else s
 
         def loss(p):
-            nll_f = -jnp.mean(log_density(p["F"], y - s, jnp.concatenate([s, a], -1), fp))
-            nll_d = -jnp.mean(log_density(p["d"], d_on, None, fp))
+            nll_f, nll_d = -jnp.mean(
+                paired_log_density(p, y - s, jnp.concatenate([s, a], -1), d_on, fp), axis=-1)
             return nll_f + nll_d, (nll_f, nll_d)
 
         params, opt, total, (nll_f, nll_d) = optim.gradient_step(loss, state.flows,
