@@ -430,12 +430,12 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
             return action_diagnostics(s, policy(state.actor, s), goal, state)
 
     def action_diagnostics(s, a, goal, state: State):
-        """Where the policy's actions go: `action_saturation`, the
-        fraction of pi(s)'s components beyond tanh(3) (slope of tanh below 0.01; at exactly
-        +-1 in float32 the actor's gradient is 0); `q_outward_fraction` and
-        `density_outward_fraction`, the fraction of components where the gradient of Q_1 (what
-        the actor follows) and of log F'(s_bar - s | s, a) (the bound it is regressed on) has
-        the sign of a, i.e. pushes |a| towards 1 (0.5: no preference)."""
+        """Where the policy's actions go: `action_saturation`, the fraction of pi(s)'s
+        components beyond tanh(3) (slope of tanh below 0.01; at exactly +-1 in float32 the
+        actor's gradient is 0); `q_outward_fraction` and `density_outward_fraction`, the
+        fraction of components where the gradient of Q_1 (what the actor follows) and of
+        log F'(s_bar - s | s, a) (the bound it is regressed on) has the sign of a, i.e. pushes
+        |a| towards 1 (0.5: no preference)."""
         dq = jax.grad(lambda x: jnp.sum(critic.apply({"params": state.critic}, s, x, goal)[0]))(a)
         dlogf = jax.grad(lambda x: jnp.sum(log_density(
             state.target_flows["F"], goal - s, jnp.concatenate([s, x], -1), fp)))(a)
