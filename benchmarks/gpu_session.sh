@@ -66,12 +66,12 @@
 #            250k: does every seed pass 0.8, or stay flat at 0.6? A machine taken back mid-chain
 #            takes the run's disk: commit what came back (stage.tgz every 60 s) and start over
 #            in the next session
-#   issue 24 first, before the chain (2026-12-24's last commits cut HalfCheetah VDI's kernels:
-#            the refresh and diagnostics once per train step, 828 -> 759 per seed-update on the
-#            CPU, then F and d as one vmapped flow pair, 769 -> 683; its GPU rate was never
-#            measured, and it decides how far the chain gets): vdi_rate:300 in a 360-s call
-#            (against 23d2e12's 496 updates/s per seed past the burn-ins); the chain's compile
-#            misses the carried cache either way (the program changed)
+#   (2026-12-24's last commits cut HalfCheetah VDI's kernels: the refresh and diagnostics once
+#   per train step, 828 -> 759 per seed-update on the CPU, then F and d as one vmapped flow
+#   pair, 769 -> 683. The chain's chunks give its GPU rate, the one that decides how far the
+#   chain gets: steps_per_second against 8f01fc0's 37.09 train steps/s, compile from the log's
+#   stamps; the chain's compile misses the carried cache, the program changed. vdi_rate:300 for
+#   throughput.py's row and cold compile_s, if a call's worth is left at the end.)
 #   issue 24 (a session of its own, or what is left): vdi_chunk:400 (the runner's 2,000-step
 #            chunk against a 20-step chunk before and after it, one process; about 64 + 40 s of
 #            compiles and 2 x 55 s of long chunks), then vdi_profile:440 (the update's scopes,
