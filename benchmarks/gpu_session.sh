@@ -192,12 +192,13 @@ job() {  # NAME SECONDS
       done ;;
     imitation_profile)  # the same for BC, then GAIL, on HalfCheetah at 3 seeds (issue 24),
       # half the budget each: BC with VDI's 100 envs and 10 updates per train step, GAIL with
-      # its 256 envs, a train step one PPO iteration (64 env steps per env)
+      # its 256 envs, a train step one PPO iteration (64 env steps per env; its one update per
+      # train step set, as throughput.build would make it one per env step)
       local spec cfgname sizes
       for spec in "bc:--envs 100 --set updates_per_train_step=10 --chunk 5" \
-                  "gail:--envs 256 --chunk 2"; do
+                  "gail:--envs 256 --set updates_per_train_step=1 --chunk 2"; do
         cfgname=${spec%%:*}; read -r -a sizes <<< "${spec#*:}"
-        [ -n "$SMOKE" ] && sizes=(--envs 4 --chunk 2)
+        [ -n "$SMOKE" ] && sizes=(--envs 4 --set updates_per_train_step=1 --chunk 2)
         XLA_FLAGS=${PROFILE_FLAGS---xla_gpu_enable_command_buffer=} budget $((secs / 2)) \
           python3 benchmarks/profile_step.py --config "$(cfg "halfcheetah_$cfgname")" \
           --seeds 3 "${sizes[@]}" --out "$stage/profile_${cfgname}_halfcheetah.json"

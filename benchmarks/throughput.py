@@ -13,7 +13,9 @@ seeds and updates_per_s.
 `--set key=value` overrides config fields for every variant, exactly as the runner's
 `--config.key=value` does (parsed by `vdx.cli.parse_args`); by default
 `updates_per_train_step` follows `num_envs * env_steps_per_train_step` (one env step per update,
-the authors' ratio) unless set. `--append` adds the rows to an existing JSON file (one file
+the authors' ratio) unless set (GAIL takes 1: `--set updates_per_train_step=1`). The config is
+validated as the runner validates it, so bad sizes are a one-line error before anything
+compiles. `--append` adds the rows to an existing JSON file (one file
 gathers the runs of several processes, e.g. under different XLA_FLAGS, which are recorded per
 row). `--compile-threads N` compiles the programs N at a time before any is timed (their
 compile_s are then concurrent and marked so; leave it at 1 for compile times to report).
@@ -27,12 +29,14 @@ import datetime
 import json
 import os
 import subprocess
+import sys
 import time
 
 import jax
 import numpy as np
 
 from vdx import cli, train
+from vdx import config as config_lib
 
 PRECISION_FIELDS = ("actor_precision", "critic_precision", "flow_precision", "matmul_precision")
 
@@ -67,12 +71,20 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
 
 
 def build(config_path: str, overrides: list[str], seeds: int, envs: int):
-    """(config, trainer) for one measurement: `overrides` as `--config.` items."""
+    """(config, trainer) for one measurement: `overrides` as `--config.` items. The config is
+    validated (`vdx.train.validate`) before the trainer is made: a ConfigError is one line on
+    stderr and exit status 2, before anything compiles."""
     c, _, _ = cli.parse_args(["--config", config_path] + [f"--config.{o}" for o in overrides])
     c = c.copy_and_resolve_references()
     c.num_seeds, c.num_envs = seeds, envs
     if not any(o.startswith("updates_per_train_step=") for o in overrides):
         c.updates_per_train_step = envs * c.env_steps_per_train_step
+    try:
+        train.validate(c)
+    except config_lib.ConfigError as error:
+        print(f"{os.path.basename(sys.argv[0])}: {config_path} with --envs {envs}: {error}",
+              file=sys.stderr)
+        raise SystemExit(2) from None
     return c, train.make_train(c)
 
 

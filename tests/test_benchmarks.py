@@ -206,7 +206,8 @@ def test_warm_up_passes_every_burn_in_so_timed_chunks_make_all_their_updates():
     start only after their burn-ins, and the timed chunks are past them, as most of a run is
     (before, the warm-up stopped once the buffer passed min_replay_size)."""
     c, trainer = throughput.build("experiments/pointmass_vdi.py:smoke",
-                                  ["vdi.density_burnin=20", "actor_burnin=30"], seeds=2, envs=4)
+                                  ["vdi.density_burnin=20", "actor_burnin=30",
+                                   "updates_per_train_step=2"], seeds=2, envs=4)
     compiled = trainer.sweep_chunk(5)
     state = throughput.warm_up(compiled, train.init_seeds(trainer))
     assert int(np.min(np.asarray(state.updates))) >= 30
@@ -215,12 +216,34 @@ def test_warm_up_passes_every_burn_in_so_timed_chunks_make_all_their_updates():
         assert np.all(np.asarray(metrics[flag]) == 1.0), flag
 
 
+def test_benchmark_configs_are_validated_in_one_line_before_the_trainer_is_made(capsys,
+                                                                               monkeypatch):
+    """throughput.build (throughput.py, profile_step.py, chunk_phase.py) validates the config as
+    the runner does: GAIL's 2,048-step PPO minibatch against 8 envs x 64 steps, and GAIL given
+    one update per env step, are one line naming the field and exit status 2, not a reshape
+    traceback inside the trace; the sizes the GPU jobs pass build."""
+    monkeypatch.setattr(train, "make_train", lambda c: pytest.fail("made the trainer"))
+    for overrides, envs, field in (([], 8, "config.batch_size=2048"),
+                                   ([], 32, "config.updates_per_train_step=2048")):
+        with pytest.raises(SystemExit) as exit_info:
+            throughput.build("experiments/halfcheetah_gail.py", overrides, seeds=3, envs=envs)
+        assert exit_info.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and field in err[0], err
+    monkeypatch.setattr(train, "make_train", lambda c: c)
+    c, made = throughput.build("experiments/halfcheetah_gail.py", ["updates_per_train_step=1"],
+                               seeds=3, envs=256)
+    assert made is c and c.updates_per_train_step == 1 and c.num_envs == 256
+
+
 def test_chunk_phase_times_the_short_chunk_before_and_after_each_long_one(tmp_path):
     """chunk_phase.py: short chunk past the burn-ins, then per leg a long chunk and the short
     one again, each row naming how far the seeds had trained before it."""
     out = tmp_path / "phase.json"
     assert chunk_phase.main(["--config", "experiments/pointmass_vdi.py:smoke", "--seeds", "2",
-                             "--envs", "4", "--set", "actor_burnin=30", "--short", "2",
+                             "--envs", "4", "--set", "actor_burnin=30", "--set",
+                             "vdi.target_period=48", "--set", "vdi.target_period_early=48",
+                             "--short", "2",
                              "--long", "6", "--legs", "2", "--repeats", "2",
                              "--out", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
@@ -228,6 +251,7 @@ def test_chunk_phase_times_the_short_chunk_before_and_after_each_long_one(tmp_pa
     before = [r["updates_per_seed_before"] for r in rows]
     assert before[0] >= 30  # past the actor's burn-in
     # each timing starts where the one before it left: 2 short chunks (2 x 2 train steps) or one
-    # long one (6) later, at 4 updates per train step (throughput.build: one per env step)
+    # long one (6) later, at 4 updates per train step (throughput.build: one per env step; the
+    # refresh periods multiples of it, as vdi.validate asks)
     assert np.diff(before).tolist() == [16, 24, 16, 24]
     assert all(r["updates_per_s_per_seed"] > 0 and r["stored_per_seed_before"] > 0 for r in rows)
