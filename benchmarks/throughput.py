@@ -35,7 +35,7 @@ import time
 import jax
 import numpy as np
 
-from vdx import cli, train
+from vdx import checks, cli, train
 from vdx import config as config_lib
 
 PRECISION_FIELDS = ("actor_precision", "critic_precision", "flow_precision", "matmul_precision")
@@ -72,20 +72,22 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
 
 def build(config_path: str, overrides: list[str], seeds: int, envs: int):
     """(config, trainer) for one measurement: `overrides` as `--config.` items. The config is
-    validated (`vdx.train.validate`) before the trainer is made: a ConfigError is one line on
-    stderr and exit status 2, before anything compiles."""
-    c, _, _ = cli.parse_args(["--config", config_path] + [f"--config.{o}" for o in overrides])
-    c = c.copy_and_resolve_references()
-    c.num_seeds, c.num_envs = seeds, envs
-    if not any(o.startswith("updates_per_train_step=") for o in overrides):
-        c.updates_per_train_step = envs * c.env_steps_per_train_step
+    parsed and validated as the runner does it (`vdx.cli.parse_args`, `vdx.train.validate`), and
+    the trainer made (which loads a demonstration file): each of their user errors (a
+    `checks.RunError` or a ConfigError) is one line on stderr and exit status 2, before anything
+    compiles. The one place throughput.py, profile_step.py and chunk_phase.py get a trainer."""
     try:
+        c, _, _ = cli.parse_args(["--config", config_path] + [f"--config.{o}" for o in overrides])
+        c = c.copy_and_resolve_references()
+        c.num_seeds, c.num_envs = seeds, envs
+        if not any(o.startswith("updates_per_train_step=") for o in overrides):
+            c.updates_per_train_step = envs * c.env_steps_per_train_step
         train.validate(c)
-    except config_lib.ConfigError as error:
-        print(f"{os.path.basename(sys.argv[0])}: {config_path} with --envs {envs}: {error}",
-              file=sys.stderr)
+        return c, train.make_train(c)
+    except (checks.RunError, config_lib.ConfigError) as error:
+        print(f"{os.path.basename(sys.argv[0])}: error: {config_path} with --envs {envs}: "
+              f"{error}", file=sys.stderr)
         raise SystemExit(2) from None
-    return c, train.make_train(c)
 
 
 def compile_chunk(trainer, chunk: int):
