@@ -27,6 +27,10 @@
 #                 so a chain of calls on one warm machine needs few within a call
 #   vdi_grid_a, vdi_grid_b  the 9-seed HalfCheetah VDI actor_preactivation_l2 grids (issue 25;
 #                 grid a's first 3 seeds are the preset, the authors' l2 = 0)
+#   vdi_margin    the HalfCheetah VDI preset against it with vdi.actor_preactivation_margin 3,
+#                 3 seeds each in one program (issue 25: does the plain l2, which pulls every
+#                 action towards 0, hold the preset at 0.73 of the return? RESULTS.md, "The
+#                 preset to 540k updates"); VDI_CKPT_MINUTES as halfcheetah_vdi's
 #   vdi_rate      HalfCheetah VDI updates/s and cold compile_s at 3 seeds (issue 24):
 #                 benchmarks/throughput.py twice, one after the other: no autotuning, then XLA's
 #                 defaults (command buffers for WHILE and CONDITIONAL bought nothing: RESULTS.md)
@@ -48,10 +52,10 @@
 # progress finish and save, so a job whose chunk takes longer needs more (HalfCheetah VDI's chunk
 # of 2,000 train steps takes about 54 s on an H200, then its evaluation and checkpoint)
 #
-# A session's 30 device minutes, for example (after 2026-12-24 15:57's: the HalfCheetah VDI
-# preset reached 120k updates per seed, 0.67, 0.62 and 0.24, before its machine was taken back;
-# past the burn-ins the runner makes 371 updates/s per seed: benchmarks/RESULTS.md, "The preset
-# from scratch again" and "VDI's rates past the burn-ins"):
+# A session's 30 device minutes, for example (after 2026-12-24 22:05's: the HalfCheetah VDI
+# preset, alone on an H100 over three chained calls, reached 540k updates per seed, 0.734, 0.709
+# and 0.783, flat from 300k, at 47.9 train steps/s: benchmarks/RESULTS.md, "The preset to 540k
+# updates"):
 #   here:    git rev-parse --short HEAD > .commit; the last session's compile cache, if it
 #            brought one back: rm -rf .jax-cache && mkdir .jax-cache && tar xzf
 #            FILES_AT/jax-cache.tgz -C .jax-cache (a cache of another card misses, harmlessly)
@@ -59,19 +63,17 @@
 #   train steps/s, its last chunk overran KILL_AFTER, and the profile came back empty. Run the
 #   VDI chain alone.)
 #   calls 1-3 (carry [".whl", ".commit", ".jax-cache"], <the wheel install> first; issue 25):
-#            KILL_AFTER=75 VDI_CKPT_MINUTES=4 bash benchmarks/gpu_session.sh $OUT
-#            halfcheetah_vdi:470 in a 600-s call, then halfcheetah_vdi:480 on the warm machine
-#            (each resumes from ROOT/halfcheetah_vdi), then what is left less 90 s. At 37 train
-#            steps/s a session reaches about 450k updates per seed, past the exploration drop at
-#            250k: does every seed pass 0.8, or stay flat at 0.6? A machine taken back mid-chain
-#            takes the run's disk: commit what came back (stage.tgz every 60 s) and start over
-#            in the next session
-#   (2026-12-24's last commits cut HalfCheetah VDI's kernels: the refresh and diagnostics once
-#   per train step, 828 -> 759 per seed-update on the CPU, then F and d as one vmapped flow
-#   pair, 769 -> 683. The chain's chunks give its GPU rate, the one that decides how far the
-#   chain gets: steps_per_second against 8f01fc0's 37.09 train steps/s, compile from the log's
-#   stamps; the chain's compile misses the carried cache, the program changed. vdi_rate:300 for
-#   throughput.py's row and cold compile_s, if a call's worth is left at the end.)
+#            KILL_AFTER=90 VDI_CKPT_MINUTES=4 bash benchmarks/gpu_session.sh $OUT
+#            vdi_margin:470 in a 600-s call, then vdi_margin:480 on the warm machine (each
+#            resumes from ROOT/vdi_margin), then what is left less 90 s. Six seeds in one
+#            program: the preset's plain l2 (seeds 0-2, the control) and the l2 beyond |x| = 3
+#            only (seeds 3-5). Its rate at 6 seeds is unmeasured (3 seeds: 47.9 train steps/s,
+#            the card half idle). Past 300k updates the preset sat at 0.72-0.78: do the margin's
+#            seeds pass 0.8, and do their actions grow towards the expert's (action_norm 2.21,
+#            58% past tanh(3))? A machine taken back mid-chain takes the run's disk: commit
+#            what came back (stage.tgz every 60 s) and start over in the next session.
+#            `vdi_rate:300` for throughput.py's row and cold compile_s, if a call's worth is
+#            left at the end (its program is the preset's at 3 seeds)
 #   issue 24 (a session of its own, or what is left): vdi_chunk:400 (the runner's 2,000-step
 #            chunk against a 20-step chunk before and after it, one process; about 64 + 40 s of
 #            compiles and 2 x 55 s of long chunks), then vdi_profile:440 (the update's scopes,
@@ -85,7 +87,7 @@
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
-JOBS=" humanoid_ppo humanoid_vdi halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_rate vdi_ls vdi_profile imitation_profile vdi_chunk env_rate "
+JOBS=" humanoid_ppo humanoid_vdi halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_margin vdi_rate vdi_ls vdi_profile imitation_profile vdi_chunk env_rate "
 for spec in "$@"; do  # every job checked before any starts
   name=${spec%%:*}; secs=${spec#*:}
   [[ $JOBS == *" $name "* ]] || {
@@ -117,7 +119,7 @@ echo "start $(date -u +%FT%TZ) jobs $*" >> "$stage/card.txt"
 
 collect() {  # the runners' metrics and configs (a run dir for vdx.plot) into stage, stage into
   local run f  # OUT (atomically); each vdx.run job's workdir is ROOT/<job>
-  for run in humanoid_vdi halfcheetah_vdi vdi_grid_a vdi_grid_b; do
+  for run in humanoid_vdi halfcheetah_vdi vdi_grid_a vdi_grid_b vdi_margin; do
     for f in metrics.jsonl config.json; do
       [ -f "$ROOT/$run/$f" ] && cp "$ROOT/$run/$f" "$stage/${run}_$f"
     done
@@ -165,6 +167,10 @@ job() {  # NAME SECONDS
       budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" \
         --workdir "$ROOT/$name" --config.num_seeds=9 \
         --config.sweep.actor_preactivation_l2="$grid" --config.checkpoint_minutes=1.5 ;;
+    vdi_margin)  # seeds 0-2 the preset (margin 0), seeds 3-5 margin 3, both l2 1e-3
+      budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" --workdir "$ROOT/$name" \
+        --config.num_seeds=6 --config.sweep.actor_preactivation_margin='[0,0,0,3,3,3]' \
+        --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" ;;
     vdi_rate)  # twice, one after the other, half the budget each, no persistent cache
       # (compile_s is a cold compile): no autotuning, then XLA's defaults. (Command buffers for
       # WHILE and CONDITIONAL bought nothing: 547 against 544 updates/s per seed, RESULTS.md)

@@ -321,13 +321,15 @@ def test_update_regresses_the_critic_to_the_bound_at_s_a(smoothing):
     assert float(metrics["demo_weight_max"]) == pytest.approx(p.max() * 4, rel=1e-5)
 
 
-@pytest.mark.parametrize("l2", [0.0, 1e-2])
-def test_a_saturated_actor_comes_back_only_with_the_preactivation_penalty(l2):
+@pytest.mark.parametrize("l2,margin", [(0.0, 0.0), (1e-2, 0.0), (1e-2, 3.0)])
+def test_a_saturated_actor_comes_back_only_with_the_preactivation_penalty(l2, margin):
     """An actor whose tanh is flat (every action exactly +-1 in float32, the state HalfCheetah's
     VDI policy ends in: RESULTS "Why the HalfCheetah policy saturates") gets no gradient from Q;
-    vdi.actor_preactivation_l2 pulls its pre-tanh outputs back, whatever Q says."""
+    vdi.actor_preactivation_l2 pulls its pre-tanh outputs back, whatever Q says, with or without
+    vdi.actor_preactivation_margin."""
     c = _pointmass_vdi(**{"vdi.density_burnin": 0, "actor_burnin": 0, "batch_size": 8,
-                          "vdi.actor_preactivation_l2": l2, "actor_lr": 1e-3})
+                          "vdi.actor_preactivation_l2": l2, "actor_lr": 1e-3,
+                          "vdi.actor_preactivation_margin": margin})
     learner = train.make_train(c).learner
     state = learner.init(tuple(jax.random.split(jax.random.key(1), 2)), train.default_hparams(c))
     last = f"Dense_{len(c.actor_hidden)}"
@@ -349,6 +351,26 @@ def test_a_saturated_actor_comes_back_only_with_the_preactivation_penalty(l2):
         assert metrics[-1] == 1.0
     else:  # inwards at about lr per step (RMSprop), both components
         assert float(jnp.max(jnp.abs(bias))) < 10.0 - 0.03
+
+
+def test_the_preactivation_penalty_with_a_margin_leaves_the_unsaturated_range_free():
+    """Margin 0 is the plain mean(x^2), value and gradient alike; margin 3 costs nothing and
+    pushes nowhere while |x| <= 3 (tanh's slope >= 0.01), and pulls x beyond it back towards
+    +-3 as mean((|x| - 3)^2) does."""
+    x = jnp.array([[-9.0, -3.0, -1.5, 0.0], [0.5, 2.9, 3.5, 12.0]])
+    np.testing.assert_array_equal(vdi.preactivation_penalty(x, jnp.float32(0.0)), jnp.mean(x ** 2))
+    np.testing.assert_array_equal(jax.grad(vdi.preactivation_penalty)(x, jnp.float32(0.0)),
+                                  jax.grad(lambda x: jnp.mean(x ** 2))(x))
+    beyond = jnp.maximum(jnp.abs(x) - 3.0, 0.0)
+    np.testing.assert_allclose(vdi.preactivation_penalty(x, jnp.float32(3.0)),
+                               jnp.mean(beyond ** 2), rtol=1e-6)
+    gradient = np.asarray(jax.grad(vdi.preactivation_penalty)(x, jnp.float32(3.0)))
+    free = np.abs(np.asarray(x)) <= 3.0
+    assert np.all(gradient[free] == 0.0)
+    np.testing.assert_allclose(gradient[~free], (2 / x.size) * np.sign(x[~free]) * beyond[~free],
+                               rtol=1e-6)
+    with pytest.raises(config_lib.ConfigError, match="vdi.actor_preactivation_margin"):
+        train.validate(_pointmass_vdi(**{"vdi.actor_preactivation_margin": -1.0}))
 
 
 def _train_steps(trainer, steps):

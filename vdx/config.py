@@ -183,6 +183,11 @@ def base_config() -> ml_collections.ConfigDict:
     # Its gradient does not vanish where tanh is flat, so it keeps (and brings back) the policy
     # off +-1 (benchmarks/RESULTS.md, "Why the HalfCheetah policy saturates"); sweepable
     c.vdi.actor_preactivation_l2 = 0.0
+    # ... of max(|x| - this, 0)^2 instead: 0 penalises every x (the plain l2 above); 3
+    # (networks.SATURATION_PREACTIVATION) only the x where tanh's slope is below 0.01, so the
+    # policy keeps the range |a| < tanh(3) the demonstrator's bang-bang actions use (RESULTS.md,
+    # "The preset to 540k updates"); sweepable
+    c.vdi.actor_preactivation_margin = 0.0
 
     # GAIL (vdx/agents/gail.py): PPO + GAE on the current train step's rollout (batch_size is the
     # PPO minibatch, actor_lr the Adam lr of policy and value, critic_hidden the value net), the
@@ -389,7 +394,7 @@ def _validate_imitation(c: ml_collections.ConfigDict) -> None:
         if not v[field] > 0:
             fail(f"vdi.{field}", v[field], "accepted: a positive number")
     for field in ("flow_weight_decay", "spatial_smoothing", "exploration_decay_noise",
-                  "actor_preactivation_l2"):
+                  "actor_preactivation_l2", "actor_preactivation_margin"):
         if not v[field] >= 0:
             fail(f"vdi.{field}", v[field], "accepted: a number >= 0")
     if not 0.0 <= v.temporal_smoothing < 1.0:

@@ -73,7 +73,8 @@ from vdx.agents.base import Learner, Sample
 from vdx.agents.imitation import fit_state_space, load_demonstrations, make_evaluate, normalize
 
 HYPERPARAMETERS = {"actor_lr": "actor_lr", "critic_lr": "critic_lr", "flow_lr": "vdi.flow_lr",
-                   "actor_preactivation_l2": "vdi.actor_preactivation_l2"}
+                   "actor_preactivation_l2": "vdi.actor_preactivation_l2",
+                   "actor_preactivation_margin": "vdi.actor_preactivation_margin"}
 # The value check of the evaluation episodes (`value_check`): every VALUE_CHECK_GOAL_STRIDE-th
 # demonstrated state as s_bar, Q compared at every VALUE_CHECK_TIME_STRIDE-th step of the
 # episode's first half (the fixed point's truncation at T weighs gamma^(T/2) there)
@@ -181,6 +182,14 @@ def action_saturation(action: jax.Array) -> jax.Array:
     return jnp.mean((jnp.abs(action) > SATURATED_ACTION).astype(jnp.float32))
 
 
+def preactivation_penalty(x: jax.Array, margin: jax.Array) -> jax.Array:
+    """mean(max(|x| - margin, 0)^2) of the actor's pre-tanh outputs x (not the authors'): with
+    margin 0 the plain mean(x^2), which pulls every action towards 0; with margin 3 only the x
+    where tanh's slope is below 0.01, where Q's gradient vanishes and the policy can end at
+    exactly +-1 (RESULTS.md, "Why the HalfCheetah policy saturates")."""
+    return jnp.mean(jnp.maximum(jnp.abs(x) - margin, 0.0) ** 2)
+
+
 def outward_fraction(gradient: jax.Array, action: jax.Array) -> jax.Array:
     """The fraction of action components whose gradient has their sign: ascending it pushes
     |a| towards 1 (0.5 where the gradient has no preference)."""
@@ -244,7 +253,8 @@ class State:
     demo_weights: jax.Array  # (M,) unnormalised sampling weights of the demonstrated states
     norm_low: jax.Array  # (N,) the state range of the normalisation, kept features
     norm_high: jax.Array  # (N,)
-    actor_preactivation_l2: jax.Array  # () the weight of mean(x^2), x = pi's pre-tanh outputs
+    actor_preactivation_l2: jax.Array  # () the weight of `preactivation_penalty`
+    actor_preactivation_margin: jax.Array  # () its margin: |x| up to this is free
 
 
 def refresh_period(update_index: jax.Array, v: ml_collections.ConfigDict) -> jax.Array:
@@ -333,7 +343,8 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
                                              hparams["flow_lr"]),
             demo_weights=jnp.ones((num_demos,), jnp.float32),
             norm_low=jnp.asarray(low), norm_high=jnp.asarray(high),
-            actor_preactivation_l2=hparams["actor_preactivation_l2"]))
+            actor_preactivation_l2=hparams["actor_preactivation_l2"],
+            actor_preactivation_margin=hparams["actor_preactivation_margin"]))
 
     def refreshed(state: State) -> State:
         """F', d' <- F, d and the demo weights from d'."""
@@ -405,11 +416,13 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
         s = norm(state, batch.obs)
 
         def loss(p):
-            """-mean Q_1(s, pi(s); s_bar) (Alg. 2), + l2 mean(x^2) of pi's pre-tanh x."""
+            """-mean Q_1(s, pi(s); s_bar) (Alg. 2), + l2 times `preactivation_penalty` of
+            pi's pre-tanh x."""
             x = preactivation(p, s)
             a = jnp.tanh(x)
             q = critic.apply({"params": state.critic}, s, a, goal)[0]
-            return -jnp.mean(q) + state.actor_preactivation_l2 * jnp.mean(x ** 2), a
+            penalty = preactivation_penalty(x, state.actor_preactivation_margin)
+            return -jnp.mean(q) + state.actor_preactivation_l2 * penalty, a
 
         with jax.named_scope("actor_step"):
             params, opt, value, a = optim.gradient_step(loss, state.actor, state.actor_opt,
