@@ -369,8 +369,10 @@ def test_the_preactivation_penalty_with_a_margin_leaves_the_unsaturated_range_fr
     assert np.all(gradient[free] == 0.0)
     np.testing.assert_allclose(gradient[~free], (2 / x.size) * np.sign(x[~free]) * beyond[~free],
                                rtol=1e-6)
-    with pytest.raises(config_lib.ConfigError, match="vdi.actor_preactivation_margin"):
-        train.validate(_pointmass_vdi(**{"vdi.actor_preactivation_margin": -1.0}))
+    for margin, l2 in ((-1.0, 1e-3), (3.0, 0.0)):  # negative; a margin of a zero penalty
+        with pytest.raises(config_lib.ConfigError, match="vdi.actor_preactivation_margin"):
+            _pointmass_vdi(**{"vdi.actor_preactivation_margin": margin,
+                              "vdi.actor_preactivation_l2": l2})
 
 
 def _train_steps(trainer, steps):

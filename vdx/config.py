@@ -184,9 +184,9 @@ def base_config() -> ml_collections.ConfigDict:
     # off +-1 (benchmarks/RESULTS.md, "Why the HalfCheetah policy saturates"); sweepable
     c.vdi.actor_preactivation_l2 = 0.0
     # ... of max(|x| - this, 0)^2 instead: 0 penalises every x (the plain l2 above); 3
-    # (networks.SATURATION_PREACTIVATION) only the x where tanh's slope is below 0.01, so the
-    # policy keeps the range |a| < tanh(3) the demonstrator's bang-bang actions use (RESULTS.md,
-    # "The preset to 540k updates"); sweepable
+    # (networks.SATURATION_PREACTIVATION) only the x where tanh's slope is below 0.01, so actions
+    # up to tanh(3) = 0.995 cost nothing (the demonstrator's bang-bang actions are mostly at or
+    # past it: RESULTS.md, "The preset to 540k updates"); sweepable; > 0 needs the l2 > 0
     c.vdi.actor_preactivation_margin = 0.0
 
     # GAIL (vdx/agents/gail.py): PPO + GAE on the current train step's rollout (batch_size is the
@@ -397,6 +397,10 @@ def _validate_imitation(c: ml_collections.ConfigDict) -> None:
                   "actor_preactivation_l2", "actor_preactivation_margin"):
         if not v[field] >= 0:
             fail(f"vdi.{field}", v[field], "accepted: a number >= 0")
+    if v.actor_preactivation_margin > 0 and v.actor_preactivation_l2 == 0:
+        fail("vdi.actor_preactivation_margin", v.actor_preactivation_margin,
+             "accepted: 0 while vdi.actor_preactivation_l2 is 0 (the margin of a penalty of "
+             "weight 0 changes nothing)")
     if not 0.0 <= v.temporal_smoothing < 1.0:
         fail("vdi.temporal_smoothing", v.temporal_smoothing, "accepted: a number in [0, 1)")
     if not all(isinstance(h, int) and h > 0 for h in v.flow_hidden):
