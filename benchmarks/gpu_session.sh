@@ -27,10 +27,12 @@
 #                 so a chain of calls on one warm machine needs few within a call
 #   vdi_grid_a, vdi_grid_b  the 9-seed HalfCheetah VDI actor_preactivation_l2 grids (issue 25;
 #                 grid a's first 3 seeds are the preset, the authors' l2 = 0)
-#   vdi_margin    the HalfCheetah VDI preset against it with vdi.actor_preactivation_margin 3,
-#                 3 seeds each in one program (issue 25: does the plain l2, which pulls every
-#                 action towards 0, hold the preset at 0.73 of the return? RESULTS.md, "The
-#                 preset to 540k updates"); VDI_CKPT_MINUTES as halfcheetah_vdi's
+#   vdi_margin    the HalfCheetah VDI preset against it with vdi.actor_preactivation_margin 3
+#                 from update VDI_MARGIN_FROM (default 250000, the exploration drop; before it
+#                 the plain l2), 3 seeds each in one program (issue 25: does the plain l2, which
+#                 pulls every action towards 0, hold the preset at 0.73 of the return? RESULTS.md,
+#                 "The preset to 540k updates"; from the start, the margin let a CPU seed slide
+#                 to +-1: "The margin from the start"); VDI_CKPT_MINUTES as halfcheetah_vdi's
 #   vdi_rate      HalfCheetah VDI updates/s and cold compile_s at 3 seeds (issue 24):
 #                 benchmarks/throughput.py twice, one after the other: no autotuning, then XLA's
 #                 defaults (command buffers for WHILE and CONDITIONAL bought nothing: RESULTS.md)
@@ -66,11 +68,13 @@
 #            KILL_AFTER=90 VDI_CKPT_MINUTES=4 bash benchmarks/gpu_session.sh $OUT
 #            vdi_margin:470 in a 600-s call, then vdi_margin:480 on the warm machine (each
 #            resumes from ROOT/vdi_margin), then what is left less 90 s. Six seeds in one
-#            program: the preset's plain l2 (seeds 0-2, the control) and the l2 beyond |x| = 3
-#            only (seeds 3-5). Its rate at 6 seeds is unmeasured (3 seeds: 47.9 train steps/s,
-#            the card half idle). Past 300k updates the preset sat at 0.72-0.78: do the margin's
-#            seeds pass 0.8, and do their actions grow towards the expert's (action_norm 2.21,
-#            58% past tanh(3))? A machine taken back mid-chain takes the run's disk: commit
+#            program: the preset's plain l2 (seeds 0-2, the control) and, from update 250k on,
+#            the l2 beyond |x| = 3 only (seeds 3-5; the plain l2 before it, so the same program
+#            as the control until then). Its rate at 6 seeds is unmeasured (3 seeds: 47.9 train
+#            steps/s, the card half idle); it needs about 30 train steps/s to pass 250k with
+#            room to see the change. Past 300k updates the preset sat at 0.72-0.78: do the
+#            margin's seeds pass 0.8 after 250k, and do their actions grow towards the
+#            expert's (action_norm 2.21, 58% past tanh(3))? A machine taken back mid-chain takes the run's disk: commit
 #            what came back (stage.tgz every 60 s) and start over in the next session.
 #            `vdi_rate:300` for throughput.py's row and cold compile_s, if a call's worth is
 #            left at the end (its program is the preset's at 3 seeds)
@@ -167,9 +171,11 @@ job() {  # NAME SECONDS
       budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" \
         --workdir "$ROOT/$name" --config.num_seeds=9 \
         --config.sweep.actor_preactivation_l2="$grid" --config.checkpoint_minutes=1.5 ;;
-    vdi_margin)  # seeds 0-2 the preset (margin 0), seeds 3-5 margin 3, both l2 1e-3
+    vdi_margin)  # seeds 0-2 the preset (margin 0), seeds 3-5 margin 3 from VDI_MARGIN_FROM
+      # on, all l2 1e-3
       budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" --workdir "$ROOT/$name" \
         --config.num_seeds=6 --config.sweep.actor_preactivation_margin='[0,0,0,3,3,3]' \
+        --config.vdi.actor_preactivation_margin_from="${VDI_MARGIN_FROM:-$([ -n "$SMOKE" ] && echo 50 || echo 250000)}" \
         --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" ;;
     vdi_rate)  # twice, one after the other, half the budget each, no persistent cache
       # (compile_s is a cold compile): no autotuning, then XLA's defaults. (Command buffers for

@@ -375,6 +375,35 @@ def test_the_preactivation_penalty_with_a_margin_leaves_the_unsaturated_range_fr
                               "vdi.actor_preactivation_l2": l2})
 
 
+def test_the_margin_applies_from_vdi_actor_preactivation_margin_from_on():
+    """Before update vdi.actor_preactivation_margin_from the actor's step is the plain penalty's
+    (margin 0), bit for bit; from it on the margin's. Pre-activations at +-2 tell them apart:
+    the plain penalty pulls them in, a margin of 3 does not."""
+    def actor_after_one_update(margin, margin_from, update_index):
+        c = _pointmass_vdi(**{"vdi.density_burnin": 0, "actor_burnin": 0, "batch_size": 8,
+                              "vdi.actor_preactivation_l2": 1e-2, "actor_lr": 1e-3,
+                              "vdi.actor_preactivation_margin": margin,
+                              "vdi.actor_preactivation_margin_from": margin_from})
+        learner = train.make_train(c).learner
+        state = learner.init(tuple(jax.random.split(jax.random.key(1), 2)),
+                             train.default_hparams(c))
+        last = f"Dense_{len(c.actor_hidden)}"
+        actor = jax.tree.map(jnp.copy, state.actor)
+        actor["MLP_0"][last]["bias"] = jnp.array([2.0, -2.0])
+        obs = jax.random.uniform(jax.random.key(4), (8, 2), minval=-1.0, maxval=1.0)
+        _, draw = _one_batch(obs=obs, action=jnp.zeros((8, 2)), next_obs=obs)
+        keys = tuple(jax.random.split(jax.random.key(7), 3))
+        state, _ = learner.update(state.replace(actor=actor), draw, keys, jnp.int32(update_index))
+        return np.asarray(state.actor["MLP_0"][last]["bias"])
+
+    plain, with_margin = actor_after_one_update(0.0, 0, 5), actor_after_one_update(3.0, 0, 5)
+    assert not np.array_equal(plain, with_margin)
+    np.testing.assert_array_equal(actor_after_one_update(3.0, 6, 5), plain)  # before: plain
+    np.testing.assert_array_equal(actor_after_one_update(3.0, 5, 5), with_margin)  # from it on
+    with pytest.raises(config_lib.ConfigError, match="vdi.actor_preactivation_margin_from"):
+        _pointmass_vdi(**{"vdi.actor_preactivation_margin_from": -1})
+
+
 def _train_steps(trainer, steps):
     """The single-seed TrainStates before and after each of `steps` train steps, and the
     metrics of each."""

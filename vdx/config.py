@@ -188,6 +188,10 @@ def base_config() -> ml_collections.ConfigDict:
     # up to tanh(3) = 0.995 cost nothing (the demonstrator's bang-bang actions are mostly at or
     # past it: RESULTS.md, "The preset to 540k updates"); sweepable; > 0 needs the l2 > 0
     c.vdi.actor_preactivation_margin = 0.0
+    # ... from this update on; before it the plain l2 (margin 0). At 3 from the start, 1 of 2
+    # CPU seeds slid to +-1 within 1,000 actor updates as with no penalty (RESULTS.md, "The
+    # margin from the start"), so the margin is for a policy that walks already
+    c.vdi.actor_preactivation_margin_from = 0
 
     # GAIL (vdx/agents/gail.py): PPO + GAE on the current train step's rollout (batch_size is the
     # PPO minibatch, actor_lr the Adam lr of policy and value, critic_hidden the value net), the
@@ -397,6 +401,11 @@ def _validate_imitation(c: ml_collections.ConfigDict) -> None:
                   "actor_preactivation_l2", "actor_preactivation_margin"):
         if not v[field] >= 0:
             fail(f"vdi.{field}", v[field], "accepted: a number >= 0")
+    if (not isinstance(v.actor_preactivation_margin_from, int)
+            or isinstance(v.actor_preactivation_margin_from, bool)
+            or v.actor_preactivation_margin_from < 0):
+        fail("vdi.actor_preactivation_margin_from", v.actor_preactivation_margin_from,
+             "accepted: an update index >= 0 (0: the margin from the start)")
     if v.actor_preactivation_margin > 0 and v.actor_preactivation_l2 == 0:
         fail("vdi.actor_preactivation_margin", v.actor_preactivation_margin,
              "accepted: 0 while vdi.actor_preactivation_l2 is 0 (the margin of a penalty of "

@@ -412,16 +412,18 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
                    "bound_active_fraction": jnp.mean((f > td).astype(jnp.float32))}
         return state.replace(critic=params, critic_opt=opt, target_critic=target), metrics
 
-    def actor_update(state: State, batch, goal):
+    def actor_update(state: State, batch, goal, update_index):
         s = norm(state, batch.obs)
+        margin = jnp.where(update_index >= v.actor_preactivation_margin_from,
+                           state.actor_preactivation_margin, 0.0)
 
         def loss(p):
             """-mean Q_1(s, pi(s); s_bar) (Alg. 2), + l2 times `preactivation_penalty` of
-            pi's pre-tanh x."""
+            pi's pre-tanh x (its margin from update vdi.actor_preactivation_margin_from on)."""
             x = preactivation(p, s)
             a = jnp.tanh(x)
             q = critic.apply({"params": state.critic}, s, a, goal)[0]
-            penalty = preactivation_penalty(x, state.actor_preactivation_margin)
+            penalty = preactivation_penalty(x, margin)
             return -jnp.mean(q) + state.actor_preactivation_l2 * penalty, a
 
         with jax.named_scope("actor_step"):
@@ -482,7 +484,8 @@ def make(config: ml_collections.ConfigDict, env: envs.Env) -> Learner:
             return state, {name: jnp.float32(0.0) for name in ACTOR_METRICS}
 
         state, actor_metrics = jax.lax.cond(do_actor,
-                                            lambda s: actor_update(s, batch, weighted_goal),
+                                            lambda s: actor_update(s, batch, weighted_goal,
+                                                                   update_index),
                                             skip_actor, state)
         p = state.demo_weights / jnp.sum(state.demo_weights)
         metrics = {**metrics, **critic_metrics, **actor_metrics,
