@@ -189,8 +189,8 @@ def base_config() -> ml_collections.ConfigDict:
     # past it: RESULTS.md, "The preset to 540k updates"); sweepable; > 0 needs the l2 > 0
     c.vdi.actor_preactivation_margin = 0.0
     # ... from this update on; before it the plain l2 (margin 0). At 3 from the start, the one
-    # CPU seed tried slid towards +-1 within 1,000 actor updates as with no penalty (RESULTS.md, "The
-    # margin from the start"), so the margin is for a policy that walks already
+    # CPU seed tried slid towards +-1 within 1,000 actor updates as with no penalty (RESULTS.md,
+    # "The margin from the start"), so the margin is for a policy that walks already
     c.vdi.actor_preactivation_margin_from = 0
 
     # GAIL (vdx/agents/gail.py): PPO + GAE on the current train step's rollout (batch_size is the
