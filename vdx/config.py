@@ -342,7 +342,8 @@ def validate_fields(c: ml_collections.ConfigDict) -> None:
     for field in ("min_replay_size", "actor_burnin", "random_action_steps", "checkpoint_every",
                   "uvd.sequence_length", "uvd.flow_target_period", "demos.offset",
                   "vdi.sequence_length", "vdi.density_burnin", "vdi.target_early_updates",
-                  "vdi.exploration_decay_updates", "vdi.normalization_rollouts"):
+                  "vdi.exploration_decay_updates", "vdi.normalization_rollouts",
+                  "vdi.actor_preactivation_margin_from"):
         value = c[field] if "." not in field else c[field.split(".")[0]][field.split(".")[1]]
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
             fail(field, value, "accepted: an integer >= 0")
@@ -401,11 +402,6 @@ def _validate_imitation(c: ml_collections.ConfigDict) -> None:
                   "actor_preactivation_l2", "actor_preactivation_margin"):
         if not v[field] >= 0:
             fail(f"vdi.{field}", v[field], "accepted: a number >= 0")
-    if (not isinstance(v.actor_preactivation_margin_from, int)
-            or isinstance(v.actor_preactivation_margin_from, bool)
-            or v.actor_preactivation_margin_from < 0):
-        fail("vdi.actor_preactivation_margin_from", v.actor_preactivation_margin_from,
-             "accepted: an update index >= 0 (0: the margin from the start)")
     if v.actor_preactivation_margin > 0 and v.actor_preactivation_l2 == 0:
         fail("vdi.actor_preactivation_margin", v.actor_preactivation_margin,
              "accepted: 0 while vdi.actor_preactivation_l2 is 0 (the margin of a penalty of "
