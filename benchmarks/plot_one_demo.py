@@ -2,7 +2,8 @@
 demonstrations' mean return (`eval_normalized_return`, the env's standard reward, never seen in
 training) of every seed against env steps and against wall-clock, one colour per learner; writes
 the rows of benchmarks/results/vdi_one_demo.json (each seed's last evaluation) and prints a
-markdown table per env (with the fall fraction where the env logs one, Humanoid).
+markdown table per env (with the fall fraction where the env logs one, Humanoid). RUN_DIR@3,4,5
+takes those seeds of a run only (one setting of a grid sweep), each row keeping its seed number.
 
     python benchmarks/plot_one_demo.py --run "halfcheetah:vdi=RUN_DIR" \
         --run "halfcheetah:bc=RUN_DIR/metrics.jsonl" --out benchmarks/results/vdi_one_demo.png \
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 
 import matplotlib
@@ -27,37 +29,48 @@ METRIC = "eval_normalized_return"
 FALLS = "eval_fall_fraction"
 
 
-def seed_curves(run_dir: str) -> dict:
-    """env_steps, wall_seconds and, per seed, the return fraction and the fall fraction (None
-    where not logged) of every evaluation record of a run directory or metrics file."""
+def seed_curves(run_dir: str, seeds: list[int] | None = None) -> dict:
+    """env_steps, wall_seconds and, per seed (all, or those of `seeds`), its number, the return
+    fraction and the fall fraction (None where not logged) of every evaluation record of a run
+    directory or metrics file."""
     rows = [r for r in log_lib.read_metrics(run_dir) if f"{METRIC}/seeds" in r]
     if not rows:
         raise SystemExit(f"plot_one_demo: error: {run_dir} has no evaluation with {METRIC}")
     n = len(rows[0][f"{METRIC}/seeds"])
+    if seeds is not None and not all(0 <= i < n for i in seeds):
+        raise SystemExit(f"plot_one_demo: error: --run {run_dir}@{','.join(map(str, seeds))}: "
+                         f"the run has seeds 0-{n - 1}")
+    seeds = list(range(n)) if seeds is None else seeds
     falls = lambda r, i: (r.get(f"{FALLS}/seeds") or [None] * n)[i]
     return {"env_steps": [r["env_steps"] for r in rows],
             "wall_seconds": [r.get("wall_seconds", float("nan")) for r in rows],
-            "fraction": [[r[f"{METRIC}/seeds"][i] for r in rows] for i in range(n)],
-            "falls": [[falls(r, i) for r in rows] for i in range(n)]}
+            "seeds": seeds,
+            "fraction": [[r[f"{METRIC}/seeds"][i] for r in rows] for i in seeds],
+            "falls": [[falls(r, i) for r in rows] for i in seeds]}
 
 
-def parse_run(spec: str) -> tuple[str, str, str]:
-    """'ENV:LEARNER=RUN_DIR' -> (env, learner, run_dir)."""
+def parse_run(spec: str) -> tuple[str, str, str, list[int] | None]:
+    """'ENV:LEARNER=RUN_DIR[@SEED,SEED,...]' -> (env, learner, run_dir, seeds or None)."""
     label, sep, path = spec.partition("=")
     env, colon, learner = label.partition(":")
+    head, at, tail = path.rpartition("@")
+    seeds = None
+    if at and re.fullmatch(r"\d+(,\d+)*", tail):
+        path, seeds = head, [int(i) for i in tail.split(",")]
     if not (sep and colon and env and learner and path):
-        raise SystemExit(f"plot_one_demo: error: --run {spec!r}; accepted: ENV:LEARNER=RUN_DIR")
+        raise SystemExit(f"plot_one_demo: error: --run {spec!r}; accepted: "
+                         "ENV:LEARNER=RUN_DIR[@SEED,SEED,...]")
     if not (os.path.isfile(path) or os.path.isfile(os.path.join(path, log_lib.METRICS_FILE))):
         raise SystemExit(f"plot_one_demo: error: --run {spec!r}: neither a metrics file nor a "
                          f"run directory with {log_lib.METRICS_FILE}")
-    return env, learner, path
+    return env, learner, path, seeds
 
 
 def rows_of(runs: list[tuple[str, str, dict]]) -> list[dict]:
     """One row per env, learner and seed: its last evaluation."""
     rows = []
     for env, learner, c in runs:
-        for seed, (fraction, falls) in enumerate(zip(c["fraction"], c["falls"])):
+        for seed, fraction, falls in zip(c["seeds"], c["fraction"], c["falls"]):
             row = {"env": env, "learner": learner, "seed": seed, "env_steps": c["env_steps"][-1],
                    "return_fraction": round(float(fraction[-1]), 4)}
             if falls[-1] is not None:
@@ -88,8 +101,8 @@ def plot(runs: list[tuple[str, str, dict]], out: str) -> None:
         for env_, learner, c in runs:
             if env_ != env:
                 continue
-            for seed, fraction in enumerate(c["fraction"]):
-                label = learner if seed == 0 else None
+            for k, fraction in enumerate(c["fraction"]):
+                label = learner if k == 0 else None
                 row[0].plot(c["env_steps"], fraction, colours[learner], alpha=.8, label=label)
                 row[1].plot([w / 60 for w in c["wall_seconds"]], fraction, colours[learner],
                             alpha=.8)
@@ -106,11 +119,12 @@ def plot(runs: list[tuple[str, str, dict]], out: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--run", action="append", required=True, help="ENV:LEARNER=RUN_DIR (or its metrics.jsonl)")
+    p.add_argument("--run", action="append", required=True, help="ENV:LEARNER=RUN_DIR (or its metrics.jsonl), @SEED,SEED,... for those seeds only")
     p.add_argument("--out", help="the PNG")
     p.add_argument("--json", help="the rows' file (benchmarks/results/vdi_one_demo.json)")
     args = p.parse_args(argv)
-    runs = [(env, learner, seed_curves(path)) for env, learner, path in map(parse_run, args.run)]
+    runs = [(env, learner, seed_curves(path, seeds))
+            for env, learner, path, seeds in map(parse_run, args.run)]
     rows = rows_of(runs)
     for env in dict.fromkeys(r["env"] for r in rows):
         print(table(rows, env))

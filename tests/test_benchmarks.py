@@ -141,6 +141,13 @@ def test_one_demo_rows_are_each_seeds_last_evaluation_with_falls_where_logged(tm
     assert (tmp_path / "p.png").stat().st_size > 0
     with pytest.raises(SystemExit, match="accepted: ENV:LEARNER=RUN_DIR"):
         plot_one_demo.main(["--run", vdi])
+    # one setting of a grid: seed 1 only, its row keeping its number
+    assert plot_one_demo.main(["--run", f"humanoid:vdi={vdi}@1", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["rows"] == [
+        {"env": "humanoid", "learner": "vdi", "seed": 1, "env_steps": 3000,
+         "return_fraction": 0.6, "fall_fraction": 0.0}]
+    with pytest.raises(SystemExit, match="the run has seeds 0-1"):
+        plot_one_demo.main(["--run", f"humanoid:vdi={vdi}@2"])
 
 
 def _gait_file(path, hz, speeds, phase_shift=0.0):
