@@ -21,18 +21,20 @@
 #                 8 seeds as two sets of 4 in two sessions, COLLAPSE_SEEDS=4 and COLLAPSE_SEED=0, 1
 #   humanoid_vdi  the headline command, `python -m vdx.run --config experiments/humanoid_vdi.py`,
 #                 with 3 seeds (issues 22 and 25; its console log and metrics come back)
-#   halfcheetah_vdi  the HalfCheetah VDI preset (vdi.actor_preactivation_l2 1e-3), 3 seeds (issue 25);
+#   halfcheetah_vdi  the HalfCheetah VDI preset (vdi.actor_preactivation_l2 1e-3, margin 3 from update
+#                 250k), 3 seeds (issue 25);
 #                 VDI_CKPT_MINUTES (default 1.5): its 1.5M-transition buffers make each checkpoint
 #                 large, and a SIGINT saves at the chunk's end anyway (given KILL_AFTER for it),
 #                 so a chain of calls on one warm machine needs few within a call
 #   vdi_grid_a, vdi_grid_b  the 9-seed HalfCheetah VDI actor_preactivation_l2 grids (issue 25;
 #                 grid a's first 3 seeds are the preset, the authors' l2 = 0)
-#   vdi_margin    the HalfCheetah VDI preset against it with vdi.actor_preactivation_margin 3
-#                 from update VDI_MARGIN_FROM (default 250000, the exploration drop; before it
-#                 the plain l2), 3 seeds each in one program (issue 25: does the plain l2, which
-#                 pulls every action towards 0, hold the preset at 0.73 of the return? RESULTS.md,
-#                 "The preset to 540k updates"; from the start, the margin let a CPU seed slide
-#                 to +-1: "The margin from the start"); VDI_CKPT_MINUTES as halfcheetah_vdi's
+#   vdi_margin    6 HalfCheetah VDI seeds in one program, vdi.actor_preactivation_margin swept
+#                 over VDI_MARGIN_SWEEP (default [3,3,3,5,5,5]: the preset's margin, seeds 0-2,
+#                 beside 5, seeds 3-5), from update VDI_MARGIN_FROM (default 250000, the
+#                 exploration drop; before it the plain l2) (issue 25: 2026-12-24's
+#                 [0,0,0,3,3,3] made margin 3 the preset, RESULTS.md "The margin from 250k";
+#                 from the start the margin let a CPU seed slide to +-1: "The margin from the
+#                 start"); VDI_CKPT_MINUTES as halfcheetah_vdi's
 #   vdi_rate      HalfCheetah VDI updates/s and cold compile_s at 3 seeds (issue 24):
 #                 benchmarks/throughput.py twice, one after the other: no autotuning, then XLA's
 #                 defaults (command buffers for WHILE and CONDITIONAL bought nothing: RESULTS.md)
@@ -54,10 +56,10 @@
 # progress finish and save, so a job whose chunk takes longer needs more (HalfCheetah VDI's chunk
 # of 2,000 train steps takes about 54 s on an H200, then its evaluation and checkpoint)
 #
-# A session's 30 device minutes, for example (after 2026-12-24 22:05's: the HalfCheetah VDI
-# preset, alone on an H100 over three chained calls, reached 540k updates per seed, 0.734, 0.709
-# and 0.783, flat from 300k, at 47.9 train steps/s: benchmarks/RESULTS.md, "The preset to 540k
-# updates"):
+# A session's 30 device minutes, for example (after 2026-12-24 23:54's: 6 HalfCheetah VDI seeds
+# alone on an H100 over three chained calls reached 480k updates per seed at 39.1 train steps/s;
+# margin 3 from 250k lifted its 3 seeds to 0.790, 0.770, 0.865, so it is the preset now:
+# benchmarks/RESULTS.md, "The margin from 250k"):
 #   here:    git rev-parse --short HEAD > .commit; the last session's compile cache, if it
 #            brought one back: rm -rf .jax-cache && mkdir .jax-cache && tar xzf
 #            FILES_AT/jax-cache.tgz -C .jax-cache (a cache of another card misses, harmlessly)
@@ -67,15 +69,13 @@
 #   calls 1-3 (carry [".whl", ".commit", ".jax-cache"], <the wheel install> first; issue 25):
 #            KILL_AFTER=90 VDI_CKPT_MINUTES=4 bash benchmarks/gpu_session.sh $OUT
 #            vdi_margin:470 in a 600-s call, then vdi_margin:480 on the warm machine (each
-#            resumes from ROOT/vdi_margin), then what is left less 90 s. Six seeds in one
-#            program: the preset's plain l2 (seeds 0-2, the control) and, from update 250k on,
-#            the l2 beyond |x| = 3 only (seeds 3-5; the plain l2 before it, so the same program
-#            as the control until then). Its rate at 6 seeds is unmeasured (3 seeds: 47.9 train
-#            steps/s, the card half idle); it needs about 30 train steps/s to pass 250k with
-#            room to see the change. Past 300k updates the preset sat at 0.72-0.78: do the
-#            margin's seeds pass 0.8 after 250k, and do their actions grow towards the
-#            expert's (action_norm 2.21, 58% past tanh(3))? A machine taken back mid-chain takes the run's disk: commit
-#            what came back (stage.tgz every 60 s) and start over in the next session.
+#            resumes from ROOT/vdi_margin), then KILL_AFTER=75 ... vdi_margin:515 (the three
+#            ended at 497, 492 and 546 s and left 218 s). Six seeds in one program: the
+#            preset's margin 3 (seeds 0-2: are 3 more of its seeds at 0.8?) beside margin 5
+#            (seeds 3-5: does freeing |x| up to 5 let the actions, 13-17% past tanh(3) at margin
+#            3 against the expert's 58%, and the speed grow further?), both from 250k. About
+#            480k updates. A machine taken back mid-chain takes the run's disk: commit what
+#            came back (stage.tgz every 60 s) and start over in the next session.
 #            `vdi_rate:300` for throughput.py's row and cold compile_s, if a call's worth is
 #            left at the end (its program is the preset's at 3 seeds)
 #   issue 24 (a session of its own, or what is left): vdi_chunk:400 (the runner's 2,000-step
@@ -171,10 +171,10 @@ job() {  # NAME SECONDS
       budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" \
         --workdir "$ROOT/$name" --config.num_seeds=9 \
         --config.sweep.actor_preactivation_l2="$grid" --config.checkpoint_minutes=1.5 ;;
-    vdi_margin)  # seeds 0-2 the preset (margin 0), seeds 3-5 margin 3 from VDI_MARGIN_FROM
-      # on, all l2 1e-3
+    vdi_margin)  # 6 seeds, the margin swept over VDI_MARGIN_SWEEP from VDI_MARGIN_FROM on,
+      # all l2 1e-3
       budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" --workdir "$ROOT/$name" \
-        --config.num_seeds=6 --config.sweep.actor_preactivation_margin='[0,0,0,3,3,3]' \
+        --config.num_seeds=6 --config.sweep.actor_preactivation_margin="${VDI_MARGIN_SWEEP:-[3,3,3,5,5,5]}" \
         --config.vdi.actor_preactivation_margin_from="${VDI_MARGIN_FROM:-$([ -n "$SMOKE" ] && echo 50 || echo 250000)}" \
         --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" ;;
     vdi_rate)  # twice, one after the other, half the budget each, no persistent cache

@@ -217,9 +217,16 @@ def test_locomotion_presets_use_the_authors_optimizer_and_initial_weights():
         assert (c.optimizer, c.network_init) == ("rmsprop_torch", "torch"), task
         assert c.actor_output_init == "network_init", task
     # the one departure from the authors' code settings: HalfCheetah's policy saturates at +-1
-    # without a pre-tanh penalty (benchmarks/RESULTS.md, "First GPU runs"); Humanoid keeps 0
-    assert locomotion_vdi("halfcheetah").vdi.actor_preactivation_l2 == 1e-3
-    assert locomotion_vdi("humanoid").vdi.actor_preactivation_l2 == 0.0
+    # without a pre-tanh penalty (benchmarks/RESULTS.md, "First GPU runs"), which from update
+    # 250k on spares |x| <= 3 ("The margin from 250k"); Humanoid keeps 0
+    v = locomotion_vdi("halfcheetah").vdi
+    assert (v.actor_preactivation_l2, v.actor_preactivation_margin,
+            v.actor_preactivation_margin_from) == (1e-3, 3.0, 250_000)
+    v = locomotion_vdi("humanoid").vdi
+    assert (v.actor_preactivation_l2, v.actor_preactivation_margin) == (0.0, 0.0)
+    # the smoke variant's 200 updates cross the margin's start; no start stays none
+    assert config_lib.smoke(locomotion_vdi("halfcheetah")).vdi.actor_preactivation_margin_from == 100
+    assert config_lib.smoke(locomotion_vdi("humanoid")).vdi.actor_preactivation_margin_from == 0
     for init in ("flax", "torch"):
         c = _pointmass_vdi(network_init=init)
         state = train.make_train(c).learner.init(tuple(jax.random.split(jax.random.key(0), 2)),

@@ -190,7 +190,8 @@ def base_config() -> ml_collections.ConfigDict:
     c.vdi.actor_preactivation_margin = 0.0
     # ... from this update on; before it the plain l2 (margin 0). At 3 from the start, the one
     # CPU seed tried slid towards +-1 within 1,000 actor updates as with no penalty (RESULTS.md,
-    # "The margin from the start"), so the margin is for a policy that walks already
+    # "The margin from the start"), so the margin is for a policy that walks already (HalfCheetah's
+    # preset: 3 from 250k, RESULTS.md, "The margin from 250k")
     c.vdi.actor_preactivation_margin_from = 0
 
     # GAIL (vdx/agents/gail.py): PPO + GAE on the current train step's rollout (batch_size is the
@@ -459,6 +460,8 @@ def smoke(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     c.vdi.target_period = c.vdi.target_period_early = 50
     c.vdi.target_early_updates = 0
     c.vdi.normalization_rollouts = min(c.vdi.normalization_rollouts, 2)
+    if c.vdi.actor_preactivation_margin_from:  # a schedule's both sides within the 200 updates
+        c.vdi.actor_preactivation_margin_from = 100
     c.batch_size = 32
     c.min_replay_size = 64
     c.actor_burnin = 0

@@ -108,14 +108,20 @@ LOCOMOTION_VDI = {
         # not the authors' (0): with 0 the policy saturates every action at +-1 and stands still
         # on 3 of 3 GPU seeds and 1 of 1 CPU seed; with 1e-3 it walks (0.53-0.63 of the
         # demonstrations' return at 120k updates, 3 of 3; benchmarks/RESULTS.md, "First GPU runs")
-        actor_preactivation_l2=1e-3),
+        actor_preactivation_l2=1e-3,
+        # ... and from update 250k (the exploration drop) on only beyond |x| = 3: the plain
+        # penalty held 3 of 3 seeds at 0.71-0.78 to 540k; with the margin 3 of 3 gained
+        # 0.17-0.20 from 240k to 480k, to 0.79, 0.77, 0.87, beside 0.01-0.03 for the plain one
+        # (RESULTS.md, "The margin from 250k"); from the start it lets a seed slide to +-1
+        actor_preactivation_margin=3.0, actor_preactivation_margin_from=250_000),
     "humanoid": dict(
         env_name="Humanoid-NonExploitable", demos="demos/humanoid_nonexploitable.npz",
         variant="states+previous_action", critic_lr=1e-4, flow_lr=2e-5,
         flow_weight_decay=1e-6, temporal_smoothing=0.98, exploration_noise=0.1,
         exploration_decay_updates=0, actor_burnin=8_000, density_burnin=5_000,
         target_period=50_000, target_early_updates=50_000, critic_output_bias=0.0,
-        updates=2_500_000, actor_preactivation_l2=0.0),  # the authors'; unmeasured with a penalty
+        updates=2_500_000, actor_preactivation_l2=0.0,  # the authors'; unmeasured with a penalty
+        actor_preactivation_margin=0.0, actor_preactivation_margin_from=0),
 }
 
 
@@ -130,7 +136,8 @@ def locomotion_vdi(task: str) -> ml_collections.ConfigDict:
     steps per update (100 envs step once per train step of 10 updates), evaluation every 20k
     updates; HalfCheetah: critic lr 3e-4, flow lr 1e-5 (L2 1e-5), exploration 0.3 then 0.1
     from update 250k, burn-in 9000 / 8000, refresh every 8000, 1M updates, and, not the
-    authors', vdi.actor_preactivation_l2 1e-3; Humanoid: critic lr 1e-4, flow lr 2e-5 (L2
+    authors', vdi.actor_preactivation_l2 1e-3, from update 250k on beyond |x| = 3 only
+    (vdi.actor_preactivation_margin); Humanoid: critic lr 1e-4, flow lr 2e-5 (L2
     1e-6), temporal smoothing 0.98, exploration 0.1, burn-in 8000 / 5000, refresh every 5000
     until 50k then every 50k, critic bias 0, 2.5M updates."""
     if task not in LOCOMOTION_VDI:
@@ -180,6 +187,8 @@ def locomotion_vdi(task: str) -> ml_collections.ConfigDict:
     v.exploration_decay_updates = t["exploration_decay_updates"]
     v.exploration_decay_noise = 0.1
     v.actor_preactivation_l2 = t["actor_preactivation_l2"]
+    v.actor_preactivation_margin = t["actor_preactivation_margin"]
+    v.actor_preactivation_margin_from = t["actor_preactivation_margin_from"]
     v.normalization_rollouts = 10
     c.eval_every = 2_000  # train steps: 20k updates
     c.eval_episodes = 10
