@@ -21,6 +21,10 @@
 #                 8 seeds as two sets of 4 in two sessions, COLLAPSE_SEEDS=4 and COLLAPSE_SEED=0, 1
 #   humanoid_vdi  the headline command, `python -m vdx.run --config experiments/humanoid_vdi.py`,
 #                 with 3 seeds (issues 22 and 25; its console log and metrics come back)
+#   humanoid_vdi_l2  the headline's config with 6 seeds, vdi.actor_preactivation_l2 [0,0,0,1e-3,1e-3,
+#                 1e-3] in one program (issue 25: without the penalty the CPU seed saturated within
+#                 1,000 actor updates, as HalfCheetah's did: RESULTS.md, "Humanoid's policy
+#                 saturates without the penalty too"); VDI_CKPT_MINUTES as halfcheetah_vdi's
 #   halfcheetah_vdi  the HalfCheetah VDI preset (vdi.actor_preactivation_l2 1e-3, margin 3 from update
 #                 250k), 3 seeds (issue 25);
 #                 VDI_CKPT_MINUTES (default 1.5): its 1.5M-transition buffers make each checkpoint
@@ -78,6 +82,13 @@
 #            came back (stage.tgz every 60 s) and start over in the next session.
 #            `vdi_rate:300` for throughput.py's row and cold compile_s, if a call's worth is
 #            left at the end (its program is the preset's at 3 seeds)
+#   the Humanoid session (issue 25; after the HalfCheetah one, or instead of it if that is
+#            done): KILL_AFTER=120 VDI_CKPT_MINUTES=4 bash benchmarks/gpu_session.sh $OUT
+#            humanoid_vdi_l2:450, then :450 and what is left less 120 s, chained on the warm
+#            machine as vdi_margin's (the job's chunks are 1,000 train steps, about 60 s at 3
+#            seeds on an H200, more at 6: KILL_AFTER covers one, its evaluation and a
+#            checkpoint; the first chunk's steps/s says whether 120 is enough). Does l2 1e-3 keep
+#            its actions off +-1 on the GPU as on the CPU, and do its seeds fall less?
 #   issue 24 (a session of its own, or what is left): vdi_chunk:400 (the runner's 2,000-step
 #            chunk against a 20-step chunk before and after it, one process; about 64 + 40 s of
 #            compiles and 2 x 55 s of long chunks), then vdi_profile:440 (the update's scopes,
@@ -91,7 +102,7 @@
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
-JOBS=" humanoid_ppo humanoid_vdi halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_margin vdi_rate vdi_ls vdi_profile imitation_profile vdi_chunk env_rate "
+JOBS=" humanoid_ppo humanoid_vdi humanoid_vdi_l2 halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_margin vdi_rate vdi_ls vdi_profile imitation_profile vdi_chunk env_rate "
 for spec in "$@"; do  # every job checked before any starts
   name=${spec%%:*}; secs=${spec#*:}
   [[ $JOBS == *" $name "* ]] || {
@@ -123,7 +134,7 @@ echo "start $(date -u +%FT%TZ) jobs $*" >> "$stage/card.txt"
 
 collect() {  # the runners' metrics and configs (a run dir for vdx.plot) into stage, stage into
   local run f  # OUT (atomically); each vdx.run job's workdir is ROOT/<job>
-  for run in humanoid_vdi halfcheetah_vdi vdi_grid_a vdi_grid_b vdi_margin; do
+  for run in humanoid_vdi humanoid_vdi_l2 halfcheetah_vdi vdi_grid_a vdi_grid_b vdi_margin; do
     for f in metrics.jsonl config.json; do
       [ -f "$ROOT/$run/$f" ] && cp "$ROOT/$run/$f" "$stage/${run}_$f"
     done
@@ -162,6 +173,12 @@ job() {  # NAME SECONDS
     humanoid_vdi)
       budget "$secs" python3 -m vdx.run --config "$(cfg humanoid_vdi)" --workdir "$ROOT/humanoid_vdi" \
         --config.num_seeds=3 --config.checkpoint_minutes=1.5 ;;
+    humanoid_vdi_l2)  # chunks (= evaluations) of 1,000 train steps, not 2,000: a SIGINT waits
+      # for the chunk in progress, and 2,000 took 115 s at 3 seeds (H200)
+      budget "$secs" python3 -m vdx.run --config "$(cfg humanoid_vdi)" --workdir "$ROOT/$name" \
+        --config.num_seeds=6 --config.sweep.actor_preactivation_l2='[0,0,0,1e-3,1e-3,1e-3]' \
+        --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" \
+        --config.eval_every="$([ -n "$SMOKE" ] && echo 100 || echo 1000)" ;;
     halfcheetah_vdi)
       budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" --workdir "$ROOT/halfcheetah_vdi" \
         --config.num_seeds=3 --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" ;;
