@@ -12,6 +12,8 @@ import time
 import pytest
 
 from conftest import REPO, cli_env, tiny_config
+from vdx import brax_ppo, checks, cli, console, demos, interrupt, loop, plot, render, train
+from vdx import logging as log_lib
 
 
 def test_list_into_head_exits_0_without_a_traceback():
@@ -116,7 +118,6 @@ def test_a_second_ctrl_c_during_a_train_chunk_stops_at_once_with_status_130():
     """A second SIGINT (as a person's second Ctrl-C, not sooner than `SAME_SIGNAL_S` after the
     first: one sooner is the first again, as GNU timeout sends it) ends the process at once (the
     chunk would run for minutes) with status 130 and the interrupted line naming the phase."""
-    from vdx import interrupt
     proc = _chunk(1_000_000)  # many minutes
     try:
         proc.send_signal(signal.SIGINT)
@@ -134,7 +135,6 @@ def test_a_second_ctrl_c_during_a_train_chunk_stops_at_once_with_status_130():
 
 def _refused(argv, capsys) -> tuple[str, str]:
     """(stdout, the one error line) of a command the runner refuses."""
-    from vdx import cli, loop
     assert cli.main(argv, progress=False) == loop.EXIT_USAGE
     out, err = capsys.readouterr()
     lines = err.strip().splitlines()
@@ -167,7 +167,6 @@ def test_phase_lines_in_order(tmp_path, capsys):
     """Each slow phase says what it is doing, after the header and the workdir, in the order
     they run: the learner's demonstrations and normalisation, the train state, the evaluation's
     compile and first run, the train step's compile."""
-    from vdx import cli, loop
     workdir = tmp_path / "run"
     argv = ["--config", "pointmass_vdi:smoke", "--workdir", str(workdir),
             "--config.num_train_steps=100"]
@@ -196,7 +195,6 @@ def test_rerun_after_an_interrupt_without_checkpoint_says_it_starts_over(tmp_pat
                                                                           monkeypatch):
     """A run interrupted before its first checkpoint, then the same command: it says it starts
     over from step 0 and drops the earlier attempt's lines (not "written after the checkpoint")."""
-    from vdx import cli, logging as log_lib, loop, train
     config = tmp_path / "tiny.py"
     config.write_text(tiny_config(seeds=1, steps=50))
     argv = ["--config", str(config), "--workdir", str(tmp_path / "run"),
@@ -225,7 +223,6 @@ def test_imitation_summary_shows_what_was_learned():
     """The headline (final summary, progress bar, grid lines) of an imitation record is the
     return over the demonstrations' return where the env has a reward, else the distance to the
     demonstrated states, never the return of an env without reward (0)."""
-    from vdx import console
     hc = {"eval_return": 120.0, "eval_demo_distance": 1.5, "eval_normalized_return": 0.25}
     pm = {"eval_return": 0.0, "eval_demo_distance": 0.04}
     rl = {"eval_return": -3.0, "eval_success_any": 0.5, "eval_success_final": 0.25}
@@ -237,7 +234,6 @@ def test_imitation_summary_shows_what_was_learned():
 def test_grid_step_lines_are_per_setting():
     """With grid settings the step line averages nothing across them: each setting's own line
     follows (the means of its seeds)."""
-    from vdx import console
     rec = {"step": 100, "env_steps": 400, "eval_return": 2.0, "eval_return/seeds": [1.0, 3.0],
            "critic_loss": 0.5, "diverged/seeds": [0, 0], "steps_per_second": 10.0}
     groups = [("critic_lr=0.001", [0]), ("critic_lr=0.0003", [1])]
@@ -251,7 +247,6 @@ def test_grid_step_lines_are_per_setting():
 def test_resume_sees_a_run_still_compiling(tmp_path, capsys, monkeypatch):
     """While a run is in its slow phases (here: making the learner), `--resume` finds it and is
     refused, naming the process, instead of "no run to resume"."""
-    from vdx import checks, cli, loop, train
     monkeypatch.chdir(tmp_path)
     config = tmp_path / "tiny.py"
     config.write_text(tiny_config(seeds=1, steps=50))
@@ -273,7 +268,6 @@ def test_resume_sees_a_run_still_compiling(tmp_path, capsys, monkeypatch):
 def test_gail_keeps_the_smallest_buffer_and_says_so(capsys):
     """An on-policy learner reads no replay: the trainer keeps the smallest transition buffer
     (two episodes per env) whatever replay_size says, and the header says it is not replay."""
-    from vdx import cli, loop
     argv = ["--config", "pointmass_gail:smoke", "--workdir", "unused", "--dry-run",
             "--config.replay_size=100000"]
     assert cli.main(argv, progress=False) == loop.EXIT_OK
@@ -282,3 +276,29 @@ def test_gail_keeps_the_smallest_buffer_and_says_so(capsys):
     smallest = 2 * 30 * config.num_envs  # PointMass path episodes of 30 steps
     assert f"the smallest transition buffer ({smallest} per seed: learner gail trains on its " \
            f"rollouts, no replay; replay_size unused)" in memory, memory
+
+
+def test_every_tools_usage_error_is_one_line_and_status_2(capsys):
+    """The command-line tools beside vdx.run (their argparse) answer a usage error with one line,
+    `<tool>: error: <what>`, naming the argument, and status 2: not the usage text, and not a
+    traceback for a value argparse does not check itself (brax_ppo's JSON)."""
+    cases = [(render.main, [], "vdx.render", "RUN_DIR"),
+             (render.main, ["run", "--max-steps", "0"], "vdx.render", "--max-steps=0"),
+             (plot.main, ["--metric"], "vdx.plot", "--metric"),
+             (demos.main, ["record", "--episodes", "two"], "vdx.demos", "--episodes"),
+             (brax_ppo.main, ["frob"], "vdx.brax_ppo", "frob"),
+             (brax_ppo.main, ["train", "--env", "Hopper", "--out", "o", "--set", "batch_size=1.5"],
+              "vdx.brax_ppo", "batch_size=<a JSON int>"),
+             (brax_ppo.main, ["train", "--env", "Hopper", "--out", "o", "--set",
+                              "normalize_observations=1"], "vdx.brax_ppo", "a JSON bool"),
+             (brax_ppo.main, ["train", "--env", "Hopper", "--out", "o", "--env-kwargs", "{bad"],
+              "vdx.brax_ppo", "--env-kwargs {bad: not JSON"),
+             (brax_ppo.main, ["train", "--env", "Hopper", "--out", "o", "--env-kwargs", "[1]"],
+              "vdx.brax_ppo", "accepted: a JSON object")]
+    for main, argv, tool, fragment in cases:
+        with pytest.raises(SystemExit) as exit_:
+            main(argv)
+        out, err = capsys.readouterr()
+        assert exit_.value.code == 2 and out == "", (argv, out)
+        assert len(err.splitlines()) == 1 and err.startswith(f"{tool}: error: "), (argv, err)
+        assert fragment in err, (argv, err)

@@ -31,7 +31,6 @@ entropy 1e-3, reward scaling 0.1, normalised observations.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -42,6 +41,7 @@ import jax
 import jax.numpy as jnp
 
 import envs
+from vdx import console
 
 RUN_FILE = "brax_ppo.json"
 CHECKPOINTS = "checkpoints"
@@ -244,8 +244,8 @@ def load_policy(path: str):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m vdx.brax_ppo",
-                                     description="Train an expert with brax's PPO on a vdx env.")
+    parser = console.ArgumentParser(prog="python -m vdx.brax_ppo",
+                                    description="Train an expert with brax's PPO on a vdx env.")
     sub = parser.add_subparsers(dest="command", required=True)
     tr = sub.add_parser("train")
     tr.add_argument("--env", required=True, help="registered vdx env name, e.g. Humanoid")
@@ -268,11 +268,28 @@ def main(argv: list[str] | None = None) -> int:
         name, _, value = item.partition("=")
         if name not in PPO_SETTINGS:
             parser.error(f"--set {item}: unknown setting; accepted: {', '.join(PPO_SETTINGS)}")
-        settings[name] = type(PPO_SETTINGS[name])(json.loads(value))
+        kind = type(PPO_SETTINGS[name])
+        try:
+            parsed = json.loads(value)
+        except ValueError:
+            parsed = None
+        numbers = {bool: (bool,), int: (int,), float: (int, float)}[kind]
+        if not isinstance(parsed, numbers) or (kind is not bool and isinstance(parsed, bool)):
+            parser.error(f"--set {item}: accepted: {name}=<{'a JSON ' + kind.__name__}>, e.g. "
+                         f"{name}={json.dumps(PPO_SETTINGS[name])}")
+        settings[name] = kind(parsed)
+    try:
+        env_kwargs = json.loads(args.env_kwargs)
+    except ValueError as e:
+        parser.error(f"--env-kwargs {args.env_kwargs}: not JSON ({e}); accepted: a JSON object, "
+                     f"e.g. '{{\"physics\": \"mujoco\"}}'")
+    if not isinstance(env_kwargs, dict):
+        parser.error(f"--env-kwargs {args.env_kwargs}: accepted: a JSON object, e.g. "
+                     f"'{{\"physics\": \"mujoco\"}}'")
     log = lambda m: print(m, file=sys.stderr, flush=True)
     try:
         run = train(args.env, args.out, args.timesteps, args.seconds, args.seed,
-                    json.loads(args.env_kwargs), settings, args.num_evals, args.init_from,
+                    env_kwargs, settings, args.num_evals, args.init_from,
                     log)
     except ValueError as e:
         print(f"vdx.brax_ppo: error: {' '.join(str(e).split())}", file=sys.stderr)

@@ -3,7 +3,19 @@ of an evaluation line."""
 
 from __future__ import annotations
 
+import argparse
 import sys
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse for the command-line tools (vdx.demos, vdx.render, vdx.plot, vdx.brax_ppo): a
+    usage error is one line on stderr, `<tool>: error: <message>`, and exit status 2 (the
+    runner's EXIT_USAGE), instead of the usage text and the message; `-h` prints the full help.
+    `<tool>` is the prog without its `python -m ` (a subcommand's parser inherits the class)."""
+
+    def error(self, message):
+        tool = self.prog.removeprefix("python -m ").split()[0]
+        self.exit(2, f"{tool}: error: {' '.join(message.split())}\n")
 
 
 class Console:

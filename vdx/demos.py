@@ -32,13 +32,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from vdx import brax_ppo, checks, loop, train
+from vdx import brax_ppo, checks, console, loop, train
 from vdx import logging as log_lib
 from vdx.demofile import (DemoError, Demonstrations, check_arrays, check_derivable,
                           derive_observations, env_nq_nv, fields, filter_returns, first_line,
                           load, make_named_env, save)
-
-EXIT_USAGE = 2
 
 
 # ================================================================================ recording
@@ -215,18 +213,10 @@ def load_policy(run_dir: str, seed_index: int = 0):
 
 
 # ================================================================================ CLI
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (exit 2) instead of usage + message."""
-
-    def error(self, message):
-        print(f"vdx.demos: error: {message}", file=sys.stderr)
-        raise SystemExit(EXIT_USAGE)
-
-
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="python -m vdx.demos",
+    parser = console.ArgumentParser(prog="python -m vdx.demos",
                      description="Record and inspect demonstration files (vdx/demos.py).")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True)
     rec = sub.add_parser("record", help="roll out a trained run's deterministic policy")
     rec.add_argument("--expert", required=True, metavar="RUN_DIR",
                      help="workdir of a vdx.run training run or a vdx.brax_ppo run (its "
@@ -401,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"previous action))")
     except DemoError as e:
         print(f"vdx.demos: error: {' '.join(str(e).split())}", file=sys.stderr, flush=True)
-        return EXIT_USAGE
+        return loop.EXIT_USAGE
     return 0
 
 

@@ -9,14 +9,13 @@ one run, ./<metric>.png for several) and prints its path. Exit status 2 on a bad
 
 from __future__ import annotations
 
-import argparse
 import sys
 
-from vdx import plots
+from vdx import console, plots
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m vdx.plot", description=__doc__.split("\n\n")[1])
+    parser = console.ArgumentParser(prog="python -m vdx.plot", description=__doc__.split("\n\n")[1])
     parser.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories (workdirs)")
     parser.add_argument("--out", default=None, help="output image (png, pdf, svg)")
     parser.add_argument("--metric", default=None,

@@ -15,7 +15,6 @@ MuJoCo envs render headless through MUJOCO_GL (default here: egl; osmesa also wo
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import os
 import sys
@@ -23,7 +22,7 @@ import sys
 import jax
 import numpy as np
 
-from vdx import checks, loop, train
+from vdx import checks, console, loop, train
 
 STRIP_ENVS = ("CliffWalk",)
 
@@ -178,8 +177,8 @@ def render_run(run_dir: str, out: str | None = None, seed_index: int = 0, fps: i
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m vdx.render",
-                                     description=__doc__.split("\n\n")[1])
+    parser = console.ArgumentParser(prog="python -m vdx.render",
+                                    description=__doc__.split("\n\n")[1])
     parser.add_argument("run_dir", metavar="RUN_DIR")
     parser.add_argument("--out", default=None, help="output .mp4 or .png")
     parser.add_argument("--seed-index", type=int, default=0)
@@ -188,9 +187,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="render at most this many steps of the episode (default: all)")
     args = parser.parse_args(argv)
     if args.max_steps is not None and args.max_steps < 1:
-        print(f"vdx.render: error: --max-steps={args.max_steps} is invalid: accepted: an integer "
-              f">= 1", file=sys.stderr)
-        return 2
+        parser.error(f"--max-steps={args.max_steps} is invalid: accepted: an integer >= 1")
     # headless MuJoCo rendering: EGL (NVIDIA on a GPU machine, Mesa's software EGL on a CPU one);
     # must be chosen before mujoco is imported; MUJOCO_GL=osmesa overrides it.
     os.environ.setdefault("MUJOCO_GL", "egl")
