@@ -90,6 +90,13 @@ class Env(abc.ABC):
         del obs
         return goal
 
+    def select(self, condition: jax.Array, on_true: State, on_false: State) -> State:
+        """`on_true` where `condition` (a scalar), else `on_false`, leaf by leaf: the auto-reset's
+        choice of the fresh state where an episode ended (`step_with_auto_reset`). An env whose
+        state holds arrays that must not be chosen so overrides it (locomotion's
+        physics="warp")."""
+        return jax.tree.map(lambda new, old: jnp.where(condition, new, old), on_true, on_false)
+
     @property
     def action_size(self) -> int:
         raise NotImplementedError
@@ -150,7 +157,7 @@ def step_with_auto_reset(env: Env, state: State, action: jax.Array) -> State:
     key, reset_key = jax.random.split(stepped.key)
     fresh = env.reset(reset_key)
     ended = stepped.done > 0
-    started = jax.tree.map(lambda new, old: jnp.where(ended, new, old), fresh, stepped)
+    started = env.select(ended, fresh, stepped)
     return started.replace(reward=stepped.reward, done=stepped.done,
                            terminated=stepped.terminated, success=stepped.success,
                            next_obs=stepped.next_obs,

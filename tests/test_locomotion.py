@@ -433,10 +433,65 @@ def test_c_physics_refuses_what_it_cannot_compute():
     """A physics other than mjx / mujoco, and physics="mujoco" with an observation that needs
     derived quantities (Humanoid's default cinert, cvel, ...), are one-line errors naming the
     setting."""
-    with pytest.raises(ValueError, match="physics='gpu'; accepted: mjx, mujoco") as e:
+    with pytest.raises(ValueError, match="physics='gpu'; accepted: mjx, mujoco, warp") as e:
         envs.make("Hopper", physics="gpu")
     assert "\n" not in str(e.value)
     with pytest.raises(ValueError, match="physics='mujoco'.*include_\\*_in_observation") as e:
         envs.make("Humanoid", physics="mujoco")
     assert "\n" not in str(e.value)
     assert envs.make("Humanoid-NonExploitable", physics="mujoco").observation_size == 60
+
+
+# ------------------------------------------------------------------ physics="warp" (MuJoCo Warp)
+def test_warp_physics_is_refused_in_one_line_without_warp_lang(monkeypatch):
+    """physics="warp" without the warp-lang package, and with an observation that needs a
+    forward pass, are one-line errors naming the setting and what is accepted, before any
+    model is put on a device."""
+    from mujoco.mjx import warp as mjx_warp
+    monkeypatch.setattr(mjx_warp, "WARP_INSTALLED", False)
+    with pytest.raises(ValueError, match="physics='warp' needs the warp-lang package \\(pip "
+                       "install -e '.\\[warp\\]'\\); accepted without it: physics='mjx' or "
+                       "'mujoco'") as e:
+        envs.make("HalfCheetah", physics="warp")
+    assert "\n" not in str(e.value)
+    with pytest.raises(ValueError, match="physics='warp'.*include_\\*_in_observation"):
+        envs.make("Humanoid", physics="warp")
+
+
+def _warp_and_mjx_rollouts(name, num_envs, steps, episode_length):
+    """(env, observations, rewards, done) of physics "mjx" and "warp" from the same keys and
+    actions: a vmapped reset, then a scan of vmapped `step_with_auto_reset`."""
+    pytest.importorskip("warp")
+    keys = jax.random.split(jax.random.key(0), num_envs)
+    rng = np.random.default_rng(3)
+    out = {}
+    for physics in ("mjx", "warp"):
+        env = envs.make(name, physics=physics, episode_length=episode_length)
+        actions = jnp.asarray(rng.uniform(-1, 1, (steps, num_envs, env.action_size)), jnp.float32)
+        rng = np.random.default_rng(3)
+
+        @jax.jit
+        def run(keys, actions):
+            def body(s, a):
+                s = jax.vmap(lambda x, y: envs.step_with_auto_reset(env, x, y))(s, a)
+                return s, (s.obs, s.reward, s.done)
+            return jax.lax.scan(body, jax.vmap(env.reset)(keys), actions)[1]
+
+        out[physics] = (env, *(np.asarray(x) for x in run(keys, actions)))
+    return out
+
+
+@pytest.mark.parametrize("name, obs_tol", [("Hopper", 1e-4), ("HalfCheetah-NonExploitable", 1e-2)])
+def test_warp_physics_steps_as_mjx_across_auto_resets(name, obs_tol):
+    """physics="warp" under jit, vmap (3 envs) and scan with `step_with_auto_reset`, across two
+    auto-resets (episodes of 8 steps): the same episode boundaries, and the observations and
+    rewards of MJX's JAX physics to float32 drift (measured on a CPU, 2026-12-25: Hopper obs
+    within 4e-6, HalfCheetah's within 2.4e-3, rewards within 5e-5). With the base class's
+    leaf-by-leaf select the same rollout raises UnexpectedTracerError
+    (benchmarks/warp_probe.py), which the env's `select` avoids."""
+    out = _warp_and_mjx_rollouts(name, 3, 20, 8)
+    (_, obs, reward, done), (_, w_obs, w_reward, w_done) = out["mjx"], out["warp"]
+    np.testing.assert_array_equal(w_done, done)
+    assert done[7].all() and done[15].all() and done.sum() == 2 * 3
+    np.testing.assert_allclose(w_obs, obs, atol=obs_tol)
+    np.testing.assert_allclose(w_reward, reward, atol=1e-3)

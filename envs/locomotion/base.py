@@ -43,6 +43,13 @@ docs/design.md, "Locomotion envs"), and takes observations of qpos, qvel and the
 only (no derived quantities). Its step from MJX's state is MJX's step to 1e-4
 (tests/test_locomotion.py).
 
+`physics="warp"` steps the same MJX Data through MuJoCo Warp (`mjx.put_model(impl="warp")`, the
+Warp kernels MJX calls through JAX's FFI; needs `warp-lang`, `pip install -e '.[warp]'`):
+float32 as MJX, for NVIDIA GPUs (it runs on a CPU, slowly, for tests). A batch of its states must
+come from a vmapped `reset` (Warp's arrays of contacts are not per env, so states reset one by one
+and then stacked are refused), and the auto-reset takes the backend's internal arrays from the
+stepped state (`select`). Observations needing a forward pass are not offered on it.
+
 Extra hooks: `physics(state) -> (qpos, qvel)`, `observe(qpos, qvel, previous_action) -> obs`,
 `nq`, `nv`, `metrics(state) -> dict` (the reward terms of the last step; they live in
 `state.data.metrics` because `envs.core.State` has no metrics field).
@@ -66,7 +73,7 @@ ASSETS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))
 
 _INTEGRATORS = {"rk4": mujoco.mjtIntegrator.mjINT_RK4, "euler": mujoco.mjtIntegrator.mjINT_EULER}
 _CONTACTS = ("all", "floor")
-_PHYSICS = ("mjx", "mujoco")
+_PHYSICS = ("mjx", "mujoco", "warp")
 
 
 @struct.dataclass
@@ -80,6 +87,18 @@ class LocomotionData:
 
 def _f32(x) -> jax.Array:
     return jnp.asarray(x, jnp.float32)
+
+
+def _require_warp() -> None:
+    """ValueError (one line) unless MJX can run its step through MuJoCo Warp."""
+    try:
+        from mujoco.mjx import warp as mjx_warp  # (its import prints nothing when warp is there)
+    except ImportError as e:
+        raise ValueError(f"physics='warp' needs mujoco-mjx's MuJoCo Warp backend ({e}); "
+                         "accepted: physics='mjx' or 'mujoco'") from None
+    if not mjx_warp.WARP_INSTALLED:
+        raise ValueError("physics='warp' needs the warp-lang package (pip install -e '.[warp]'); "
+                         "accepted without it: physics='mjx' or 'mujoco'")
 
 
 def _field(data: mjx.Data, name: str) -> jax.Array:
@@ -125,10 +144,12 @@ class LocomotionEnv(Env):
             Humanoid PGS 50).
         contacts: "all" (the model's collision pairs) or "floor" (only geom-floor contacts; drops
             Hopper's and Humanoid's self-collisions, which the other models do not have).
-        physics: "mjx" (the JAX physics, on any device) or "mujoco" (MuJoCo's C library on the
+        physics: "mjx" (the JAX physics, on any device), "mujoco" (MuJoCo's C library on the
             host, through `jax.pure_callback`: the same model and solver settings in float64,
             for training on a machine without an accelerator, where MJX is tens of times
-            slower; observations of qpos, qvel and the previous action only).
+            slower; observations of qpos, qvel and the previous action only) or "warp" (MJX
+            through MuJoCo Warp, for NVIDIA GPUs; needs warp-lang; observations of qpos, qvel
+            and the previous action only).
         **task_settings: the task's `defaults` (reward weights, healthy ranges, observation
             switches, `terminate_when_unhealthy`, ...).
         """
@@ -160,11 +181,13 @@ class LocomotionEnv(Env):
             raise ValueError(f"solver_iterations={self.solver_iterations} and ls_iterations="
                              f"{self.ls_iterations} must be >= 1")
         self._check_settings()
-        if physics == "mujoco" and self.needs_forward:
-            raise ValueError(f"physics='mujoco': {type(self).__name__}'s observation with these "
+        if physics in ("mujoco", "warp") and self.needs_forward:
+            raise ValueError(f"physics={physics!r}: {type(self).__name__}'s observation with these "
                              "settings needs a forward pass (cinert, cvel, qfrc_actuator or "
                              "cfrc_ext); accepted: physics='mjx', or every "
                              "include_*_in_observation setting False")
+        if physics == "warp":
+            _require_warp()
 
         mj_model = mujoco.MjModel.from_xml_path(os.path.join(ASSETS, self.xml))
         if self.total_mass is not None:  # the deprecated compiler settotalmass, after loading
@@ -180,8 +203,12 @@ class LocomotionEnv(Env):
             body_geoms = mj_model.geom_bodyid != 0
             mj_model.geom_conaffinity[body_geoms] = 0
         self.mj_model = mj_model
-        self.mjx_model = mjx.put_model(mj_model)
-        self._data0 = mjx.make_data(self.mjx_model)
+        if physics == "warp":  # (Warp's make_data takes the MjModel)
+            self.mjx_model = mjx.put_model(mj_model, impl="warp")
+            self._data0 = mjx.make_data(mj_model, impl="warp")
+        else:
+            self.mjx_model = mjx.put_model(mj_model)
+            self._data0 = mjx.make_data(self.mjx_model)
         self._init_qpos = np.asarray(mj_model.qpos0, np.float32)
         self._init_qvel = np.zeros(mj_model.nv, np.float32)
         self.dt = float(mj_model.opt.timestep * self.frame_skip)
@@ -285,6 +312,18 @@ class LocomotionEnv(Env):
         return state.data.metrics
 
     # ------------------------------------------------------------------------------ reset/step
+    def select(self, condition: jax.Array, on_true: State, on_false: State) -> State:
+        """`Env.select`; under physics="warp" the backend's internal arrays (`Data._impl`:
+        contacts, constraint rows, derived fields), which `mjx.step` recomputes from qpos, qvel,
+        ctrl and the warm start, are `on_false`'s (the stepped state): chosen leaf by leaf they
+        leak tracers out of Warp's FFI call in a scanned rollout (UnexpectedTracerError;
+        benchmarks/warp_probe.py)."""
+        chosen = super().select(condition, on_true, on_false)
+        if self.physics_backend != "warp":
+            return chosen
+        physics = chosen.data.physics.replace(_impl=on_false.data.physics._impl)
+        return chosen.replace(data=chosen.data.replace(physics=physics))
+
     def reset(self, key: jax.Array) -> State:
         key, kq, kv = jax.random.split(key, 3)
         s = self.reset_noise_scale
