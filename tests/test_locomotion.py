@@ -89,14 +89,20 @@ def _ref_obs(name, qpos, qvel, action):
 
 
 @functools.lru_cache(None)
-def rollout(name: str):
-    """The one compiled program of env `name`, run once: per-step (B, ...) outputs as numpy."""
-    env = envs.make(name)
+def rollout(name: str, physics: str = "mjx"):
+    """The one compiled program of env `name`, run once: per-step (B, ...) outputs as numpy.
+    The B = 2 starts are made in one vmap (physics="warp" takes no states stacked after)."""
+    env = envs.make(name, physics=physics)
     qpos0, qvel0, acts, _, _ = reference(name)
-    start = env.reset_to(jnp.asarray(qpos0), jnp.asarray(qvel0), jax.random.key(0))
-    near_limit = env.reset(jax.random.key(1))
-    near_limit = near_limit.replace(step_count=jnp.asarray(env.episode_length - 3, jnp.int32))
-    states = jax.tree.map(lambda *x: jnp.stack(x), start, near_limit)
+
+    def start(slot):  # slot 0: gymnasium's reset; slot 1: a reset 3 steps before the limit
+        gym_start = env.reset_to(jnp.asarray(qpos0), jnp.asarray(qvel0), jax.random.key(0))
+        near_limit = env.reset(jax.random.key(1))
+        near_limit = near_limit.replace(step_count=jnp.asarray(env.episode_length - 3,
+                                                               jnp.int32))
+        return env.select(slot == 0, gym_start, near_limit)
+
+    states = jax.vmap(start)(jnp.arange(B))
     actions = jnp.stack([jnp.asarray(acts), jnp.asarray(acts[::-1])], axis=1)  # (T, B, nu)
     step = jax.vmap(lambda s, a: envs.step_with_auto_reset(env, s, a))
 
@@ -141,10 +147,10 @@ def test_env(name):
         _check_fall_penalty()
 
 
-def _check_fidelity(name):
+def _check_fidelity(name, physics="mjx"):
     """Reward per step and termination step of slot 0 agree with gymnasium within REWARD_TOL;
     the observation at MJX's own states equals gymnasium's from the same (qpos, qvel, action)."""
-    env, states, final, out = rollout(name)
+    env, states, final, out = rollout(name, physics)
     _, _, acts, ref_r, ref_term = reference(name)
     tol_early, early, tol_mean, check_term = REWARD_TOL[name]
     term = _first(out["terminated"][:, 0])
@@ -495,3 +501,11 @@ def test_warp_physics_steps_as_mjx_across_auto_resets(name, obs_tol):
     assert done[7].all() and done[15].all() and done.sum() == 2 * 3
     np.testing.assert_allclose(w_obs, obs, atol=obs_tol)
     np.testing.assert_allclose(w_reward, reward, atol=1e-3)
+
+
+@pytest.mark.parametrize("name", ["HalfCheetah", "HalfCheetah-NonExploitable", "Hopper", "Walker2d"])
+def test_warp_physics_matches_gymnasium(name):
+    """The gymnasium fidelity check of `test_env` (rewards per step and termination against C
+    MuJoCo's gymnasium env, observations from the same states) on physics="warp"."""
+    pytest.importorskip("warp")
+    _check_fidelity(name, "warp")
