@@ -51,6 +51,12 @@
 #   vdi_chunk     HalfCheetah VDI updates/s at 3 seeds in chunks of 20 and of 2000 train steps,
 #                 the 20 before and after each 2000 (issue 24: benchmarks/chunk_phase.py)
 #   env_rate      locomotion env steps/s next to brax's (issue 24): benchmarks/env_throughput.py
+#   warp_rate     physics mjx against warp (issue 24, item 1), 35/35/30% of the budget: env steps/s
+#                 of HalfCheetah-NonExploitable, Humanoid-NonExploitable and Hopper at batches 64,
+#                 1024 and 8192 (env_throughput.py), then HalfCheetah VDI's 3-seed rate on each
+#                 (throughput.py --variant); then, where gymnasium is installed (fetch-wheels.sh
+#                 extras), the gymnasium fidelity tests on warp. Needs warp-lang in /tmp/site
+#                 first: benchmarks/warp_parts.sh (its parts travel over two calls before this)
 #
 # Lessons of the 2026-12-21 call (benchmarks/RESULTS.md, GPU ledger): five processes compiling at
 # once on 16 cores left every one compiling after 330 s, so run one or two jobs per call for what
@@ -93,6 +99,12 @@
 #            chunk against a 20-step chunk before and after it, one process; about 64 + 40 s of
 #            compiles and 2 x 55 s of long chunks), then vdi_profile:440 (the update's scopes,
 #            without command buffers)
+#   issue 24's item 1, MuJoCo Warp (physics="warp", built and checked on the CPU): here
+#            `bash benchmarks/warp_parts.sh split` and `bash ../shared/device/fetch-wheels.sh
+#            gymnasium==1.4.0 farama-notifications cloudpickle`; then two calls with carry
+#            [".warp"] holding one part each (`bash benchmarks/warp_parts.sh stash`, seconds),
+#            then carry [".whl", ".commit"]: <the wheel install>; bash benchmarks/warp_parts.sh
+#            install && bash benchmarks/gpu_session.sh $OUT warp_rate:540
 #   issue 23's item 3, UVD on the GPU (never measured): COLLAPSE_VARIANTS=uvd_preset
 #            COLLAPSE_CKPT_MINUTES=30 bash benchmarks/gpu_session.sh $OUT collapse:540, chained
 #            the same way (about 600k env steps per seed in a session at UVD's rate); the 1M mark
@@ -102,7 +114,7 @@
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
-JOBS=" humanoid_ppo humanoid_vdi humanoid_vdi_l2 halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_margin vdi_rate vdi_ls vdi_profile imitation_profile vdi_chunk env_rate "
+JOBS=" humanoid_ppo humanoid_vdi humanoid_vdi_l2 halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_margin vdi_rate vdi_ls vdi_profile imitation_profile vdi_chunk env_rate warp_rate "
 for spec in "$@"; do  # every job checked before any starts
   name=${spec%%:*}; secs=${spec#*:}
   [[ $JOBS == *" $name "* ]] || {
@@ -245,6 +257,23 @@ job() {  # NAME SECONDS
       else set -- --suite locomotion --batches 1 1024 8192; fi
       budget "$secs" python3 benchmarks/env_throughput.py "$@" --time-budget $((secs * 8 / 10)) \
         --out-dir "$stage/env_rate" ;;
+    warp_rate)
+      python3 -c "import warp" || {
+        echo "warp_rate: no warp-lang here: bash benchmarks/warp_parts.sh install first"; return; }
+      local specs=() e
+      for e in HalfCheetah-NonExploitable Humanoid-NonExploitable Hopper; do
+        specs+=("$e" "$e:physics=warp"); done
+      if [ -n "$SMOKE" ]; then set -- --envs HalfCheetah HalfCheetah:physics=warp --batches 4 \
+        --steps 2 --no-latency
+      else set -- --envs "${specs[@]}" --batches 64 1024 8192; fi
+      budget $((secs * 35 / 100)) python3 benchmarks/env_throughput.py "$@" \
+        --time-budget $((secs * 28 / 100)) --out-dir "$stage/warp_rate"
+      budget $((secs * 35 / 100)) "${rate_cmd[@]}" --variant mjx \
+        --variant warp:env_kwargs.physics=warp
+      if python3 -c "import gymnasium.envs.mujoco" 2>/dev/null; then
+        budget $((secs * 30 / 100)) python3 -m pytest -q -p no:cacheprovider \
+          tests/test_locomotion.py -k "warp" -s 2>&1 | grep -v "^Module " | tail -20
+      else echo "warp_rate: no gymnasium here: the fidelity tests on warp need it (fetch-wheels.sh extras)"; fi ;;
   esac
 }
 

@@ -99,6 +99,10 @@ def _require_warp() -> None:
     if not mjx_warp.WARP_INSTALLED:
         raise ValueError("physics='warp' needs the warp-lang package (pip install -e '.[warp]'); "
                          "accepted without it: physics='mjx' or 'mujoco'")
+    # warnings and errors only: at its default level Warp prints a line per kernel it loads
+    # (about 60 for a locomotion step) in every process, into the runner's console
+    mjx_warp.warp.config.log_level = max(mjx_warp.warp.config.log_level,
+                                         mjx_warp.warp.LOG_WARNING)
 
 
 def _field(data: mjx.Data, name: str) -> jax.Array:
