@@ -52,7 +52,7 @@
 #                 the 20 before and after each 2000 (issue 24: benchmarks/chunk_phase.py)
 #   env_rate      locomotion env steps/s next to brax's (issue 24): benchmarks/env_throughput.py
 #   warp_rate     physics mjx against warp (issue 24, item 1), 35/35/30% of the budget: env steps/s
-#                 of HalfCheetah-NonExploitable, Humanoid-NonExploitable and Hopper at batches 64,
+#                 of HalfCheetah-NonExploitable, Hopper and Walker2d at batches 64,
 #                 1024 and 8192 (env_throughput.py), then HalfCheetah VDI's 3-seed rate on each
 #                 (throughput.py --variant); then, where gymnasium is installed (fetch-wheels.sh
 #                 extras), the gymnasium fidelity tests on warp. Needs warp-lang in /tmp/site
@@ -261,7 +261,7 @@ job() {  # NAME SECONDS
       python3 -c "import warp" || {
         echo "warp_rate: no warp-lang here: bash benchmarks/warp_parts.sh install first"; return; }
       local specs=() e
-      for e in HalfCheetah-NonExploitable Humanoid-NonExploitable Hopper; do
+      for e in HalfCheetah-NonExploitable Hopper Walker2d; do  # (not Ant, Humanoid: refused)
         specs+=("$e" "$e:physics=warp"); done
       if [ -n "$SMOKE" ]; then set -- --envs HalfCheetah HalfCheetah:physics=warp --batches 4 \
         --steps 2 --no-latency

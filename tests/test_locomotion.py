@@ -450,9 +450,10 @@ def test_c_physics_refuses_what_it_cannot_compute():
 
 # ------------------------------------------------------------------ physics="warp" (MuJoCo Warp)
 def test_warp_physics_is_refused_in_one_line_without_warp_lang(monkeypatch):
-    """physics="warp" without the warp-lang package, and with an observation that needs a
-    forward pass, are one-line errors naming the setting and what is accepted, before any
-    model is put on a device."""
+    """physics="warp" without the warp-lang package, with an observation that needs a forward
+    pass, and for the envs whose reward reads the contact forces (Ant, the Humanoids: MJX's
+    rne_postconstraint is JAX-only; found running Humanoid-NonExploitable on Warp), are one-line
+    errors naming the setting and what is accepted, before any model is put on a device."""
     from mujoco.mjx import warp as mjx_warp
     monkeypatch.setattr(mjx_warp, "WARP_INSTALLED", False)
     with pytest.raises(ValueError, match="physics='warp' needs the warp-lang package \\(pip "
@@ -462,6 +463,10 @@ def test_warp_physics_is_refused_in_one_line_without_warp_lang(monkeypatch):
     assert "\n" not in str(e.value)
     with pytest.raises(ValueError, match="physics='warp'.*include_\\*_in_observation"):
         envs.make("Humanoid", physics="warp")
+    for name in ("Ant", "Humanoid-NonExploitable"):  # their contact cost: rne_postconstraint
+        with pytest.raises(ValueError, match="physics='warp': .*'s reward reads the contact "
+                           "forces .* accepted: physics='mjx' or 'mujoco'"):
+            envs.make(name, physics="warp", include_cfrc_ext_in_observation=False)
 
 
 def _warp_and_mjx_rollouts(name, num_envs, steps, episode_length):

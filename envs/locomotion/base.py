@@ -48,7 +48,8 @@ Warp kernels MJX calls through JAX's FFI; needs `warp-lang`, `pip install -e '.[
 float32 as MJX, for NVIDIA GPUs (it runs on a CPU, slowly, for tests). A batch of its states must
 come from a vmapped `reset` (Warp's arrays of contacts are not per env, so states reset one by one
 and then stacked are refused), and the auto-reset takes the backend's internal arrays from the
-stepped state (`select`). Observations needing a forward pass are not offered on it.
+stepped state (`select`). Observations needing a forward pass, and Ant's and Humanoid's rewards
+(their contact cost reads `mjx.rne_postconstraint`, JAX-only in MJX), are not offered on it.
 
 Extra hooks: `physics(state) -> (qpos, qvel)`, `observe(qpos, qvel, previous_action) -> obs`,
 `nq`, `nv`, `metrics(state) -> dict` (the reward terms of the last step; they live in
@@ -190,6 +191,10 @@ class LocomotionEnv(Env):
                              "settings needs a forward pass (cinert, cvel, qfrc_actuator or "
                              "cfrc_ext); accepted: physics='mjx', or every "
                              "include_*_in_observation setting False")
+        if physics == "warp" and self.reward_reads_contact_forces:
+            raise ValueError(f"physics='warp': {type(self).__name__}'s reward reads the contact "
+                             "forces (cfrc_ext, mj_rnePostConstraint), which MJX computes on its "
+                             "JAX physics only; accepted: physics='mjx' or 'mujoco'")
         if physics == "warp":
             _require_warp()
 
@@ -257,6 +262,9 @@ class LocomotionEnv(Env):
 
     # ------------------------------------------------------------------------ task hooks (abc)
     needs_forward = False  # whether the observation needs a forward pass (derived quantities)
+    # whether the reward reads the contact forces (cfrc_ext from `mjx.rne_postconstraint`, which
+    # MJX runs on its JAX physics only: physics="warp" refuses such an env)
+    reward_reads_contact_forces = False
 
     def _base_obs(self, qpos: jax.Array, qvel: jax.Array, data: mjx.Data | None) -> jax.Array:
         """The task's observation without the previous action; `data` is a forward-evaluated
@@ -586,6 +594,7 @@ class Ant(LocomotionEnv):
     healthy while finite and z in [0.2, 1.0] (inclusive)."""
     xml = "locomotion_ant.xml"
     frame_skip = 5
+    reward_reads_contact_forces = True
     defaults = dict(forward_reward_weight=1.0, ctrl_cost_weight=0.5, contact_cost_weight=5e-4,
                     healthy_reward=1.0, main_body=1, terminate_when_unhealthy=True,
                     healthy_z_range=(0.2, 1.0), contact_force_range=(-1.0, 1.0),
@@ -650,6 +659,7 @@ class Humanoid(LocomotionEnv):
     """
     xml = "locomotion_humanoid.xml"
     frame_skip = 5
+    reward_reads_contact_forces = True
     defaults = dict(forward_reward_weight=1.25, ctrl_cost_weight=0.1, contact_cost_weight=5e-7,
                     contact_cost_range=(-float("inf"), 10.0), healthy_reward=5.0,
                     terminate_when_unhealthy=True, healthy_z_range=(1.0, 2.0),
