@@ -15,6 +15,7 @@ Needs `warp-lang` beside mujoco-mjx (4.2.0 carries mujoco_warp itself, `pip inst
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 
 import jax
@@ -24,21 +25,14 @@ import envs
 from envs import core
 
 
-def plain_select_auto_reset(env, state, action):
-    """`core.step_with_auto_reset` with the base class's leaf-by-leaf select."""
-    stepped = env.step(state, action)
-    key, reset_key = jax.random.split(stepped.key)
-    started = core.Env.select(env, stepped.done > 0, env.reset(reset_key), stepped)
-    return started.replace(reward=stepped.reward, done=stepped.done, key=key)
-
-
-def rollout(env, step_fn, keys, actions):
-    """(observations, rewards), time-major, of a vmapped reset and a scan of vmapped steps."""
+def rollout(env, keys, actions):
+    """(observations, rewards), time-major, of a vmapped reset and a scan of vmapped
+    `step_with_auto_reset`."""
     def run(keys, actions):
         state = jax.vmap(env.reset)(keys)
 
         def body(state, action):
-            state = jax.vmap(lambda s, a: step_fn(env, s, a))(state, action)
+            state = jax.vmap(lambda s, a: core.step_with_auto_reset(env, s, a))(state, action)
             return state, (state.obs, state.reward)
         return jax.lax.scan(body, state, actions)[1]
     out = jax.jit(run)(keys, actions)
@@ -52,15 +46,16 @@ def probe(name: str, num_envs: int, steps: int, episode_length: int) -> None:
     actions = jax.random.uniform(jax.random.key(1), (steps, num_envs, reference.action_size),
                                  minval=-1.0, maxval=1.0)
     t0 = time.time()
-    obs, rew = rollout(reference, core.step_with_auto_reset, keys, actions)
+    obs, rew = rollout(reference, keys, actions)
     print(f"{name}: physics mjx: {steps} steps x {num_envs} envs in {time.time() - t0:.1f} s "
           f"(compile included)")
-    for label, step_fn in (("", core.step_with_auto_reset),
-                           (", the plain select", plain_select_auto_reset)):
+    for label in ("", ", the plain select"):
         env = envs.make(name, episode_length=episode_length, physics="warp")
+        if label:  # the base class's leaf-by-leaf select instead of the env's
+            env.select = functools.partial(core.Env.select, env)
         t0 = time.time()
         try:
-            w_obs, w_rew = rollout(env, step_fn, keys, actions)
+            w_obs, w_rew = rollout(env, keys, actions)
         except Exception as e:  # noqa: BLE001 - the probe reports what fails
             print(f"{name}: physics warp{label}: {type(e).__name__}: "
                   f"{' '.join(str(e).split())[:160]}")

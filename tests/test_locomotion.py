@@ -470,16 +470,16 @@ def test_warp_physics_is_refused_in_one_line_without_warp_lang(monkeypatch):
 
 
 def _warp_and_mjx_rollouts(name, num_envs, steps, episode_length):
-    """(env, observations, rewards, done) of physics "mjx" and "warp" from the same keys and
+    """(observations, rewards, done) of physics "mjx" and "warp" from the same keys and
     actions: a vmapped reset, then a scan of vmapped `step_with_auto_reset`."""
     pytest.importorskip("warp")
     keys = jax.random.split(jax.random.key(0), num_envs)
-    rng = np.random.default_rng(3)
+    action_size = envs.make(name).action_size
+    actions = jnp.asarray(np.random.default_rng(3).uniform(-1, 1, (steps, num_envs, action_size)),
+                          jnp.float32)
     out = {}
     for physics in ("mjx", "warp"):
         env = envs.make(name, physics=physics, episode_length=episode_length)
-        actions = jnp.asarray(rng.uniform(-1, 1, (steps, num_envs, env.action_size)), jnp.float32)
-        rng = np.random.default_rng(3)
 
         @jax.jit
         def run(keys, actions):
@@ -488,7 +488,7 @@ def _warp_and_mjx_rollouts(name, num_envs, steps, episode_length):
                 return s, (s.obs, s.reward, s.done)
             return jax.lax.scan(body, jax.vmap(env.reset)(keys), actions)[1]
 
-        out[physics] = (env, *(np.asarray(x) for x in run(keys, actions)))
+        out[physics] = tuple(np.asarray(x) for x in run(keys, actions))
     return out
 
 
@@ -501,7 +501,7 @@ def test_warp_physics_steps_as_mjx_across_auto_resets(name, obs_tol):
     leaf-by-leaf select the same rollout raises UnexpectedTracerError
     (benchmarks/warp_probe.py), which the env's `select` avoids."""
     out = _warp_and_mjx_rollouts(name, 3, 20, 8)
-    (_, obs, reward, done), (_, w_obs, w_reward, w_done) = out["mjx"], out["warp"]
+    (obs, reward, done), (w_obs, w_reward, w_done) = out["mjx"], out["warp"]
     np.testing.assert_array_equal(w_done, done)
     assert done[7].all() and done[15].all() and done.sum() == 2 * 3
     np.testing.assert_allclose(w_obs, obs, atol=obs_tol)

@@ -275,17 +275,16 @@ def main(argv: list[str] | None = None) -> int:
             parsed = None
         numbers = {bool: (bool,), int: (int,), float: (int, float)}[kind]
         if not isinstance(parsed, numbers) or (kind is not bool and isinstance(parsed, bool)):
-            parser.error(f"--set {item}: accepted: {name}=<{'a JSON ' + kind.__name__}>, e.g. "
+            parser.error(f"--set {item}: accepted: {name}=<a JSON {kind.__name__}>, e.g. "
                          f"{name}={json.dumps(PPO_SETTINGS[name])}")
         settings[name] = kind(parsed)
+    accepted = "accepted: a JSON object, e.g. '{\"physics\": \"mujoco\"}'"
     try:
         env_kwargs = json.loads(args.env_kwargs)
     except ValueError as e:
-        parser.error(f"--env-kwargs {args.env_kwargs}: not JSON ({e}); accepted: a JSON object, "
-                     f"e.g. '{{\"physics\": \"mujoco\"}}'")
+        parser.error(f"--env-kwargs {args.env_kwargs}: not JSON ({e}); {accepted}")
     if not isinstance(env_kwargs, dict):
-        parser.error(f"--env-kwargs {args.env_kwargs}: accepted: a JSON object, e.g. "
-                     f"'{{\"physics\": \"mujoco\"}}'")
+        parser.error(f"--env-kwargs {args.env_kwargs}: {accepted}")
     log = lambda m: print(m, file=sys.stderr, flush=True)
     try:
         run = train(args.env, args.out, args.timesteps, args.seconds, args.seed,
