@@ -51,12 +51,15 @@
 #   vdi_chunk     HalfCheetah VDI updates/s at 3 seeds in chunks of 20 and of 2000 train steps,
 #                 the 20 before and after each 2000 (issue 24: benchmarks/chunk_phase.py)
 #   env_rate      locomotion env steps/s next to brax's (issue 24): benchmarks/env_throughput.py
-#   warp_rate     physics mjx against warp (issue 24, item 1), 35/35/30% of the budget: env steps/s
-#                 of HalfCheetah-NonExploitable, Hopper and Walker2d at batches 64,
-#                 1024 and 8192 (env_throughput.py), then HalfCheetah VDI's 3-seed rate on each
-#                 (throughput.py --variant); then, where gymnasium is installed (fetch-wheels.sh
-#                 extras), the gymnasium fidelity tests on warp. Needs warp-lang in /tmp/site
-#                 first: benchmarks/warp_parts.sh (its parts travel over two calls before this)
+#   warp_rate     physics mjx against warp (issue 24, item 1), 32/43/25% of the budget: env steps/s
+#                 of HalfCheetah-NonExploitable and Hopper at batches 64, 1024 and 8192
+#                 (env_throughput.py; with Walker2d too, 35% of 530 s measured one env of three,
+#                 2026-12-25), then HalfCheetah VDI's 3-seed rate on each (throughput.py
+#                 --variant; its two compiles and the mjx row took 166 s); then, where gymnasium
+#                 is installed (fetch-wheels.sh extras), the warp tests on the GPU
+#                 (JAX_PLATFORMS=cuda: the suite's conftest picks the CPU, where Warp needs the
+#                 compiler warp_parts.sh leaves out). Needs warp-lang in /tmp/site first:
+#                 benchmarks/warp_parts.sh (its parts travel over two calls before this)
 #
 # Lessons of the 2026-12-21 call (benchmarks/RESULTS.md, GPU ledger): five processes compiling at
 # once on 16 cores left every one compiling after 330 s, so run one or two jobs per call for what
@@ -261,18 +264,18 @@ job() {  # NAME SECONDS
       python3 -c "import warp" || {
         echo "warp_rate: no warp-lang here: bash benchmarks/warp_parts.sh install first"; return; }
       local specs=() e
-      for e in HalfCheetah-NonExploitable Hopper Walker2d; do  # (not Ant, Humanoid: refused)
+      for e in HalfCheetah-NonExploitable Hopper; do  # (not Ant, Humanoid: refused)
         specs+=("$e" "$e:physics=warp"); done
       if [ -n "$SMOKE" ]; then set -- --envs HalfCheetah HalfCheetah:physics=warp --batches 4 \
         --steps 2 --no-latency
       else set -- --envs "${specs[@]}" --batches 64 1024 8192; fi
-      budget $((secs * 35 / 100)) python3 benchmarks/env_throughput.py "$@" \
-        --time-budget $((secs * 28 / 100)) --out-dir "$stage/warp_rate"
-      budget $((secs * 35 / 100)) "${rate_cmd[@]}" --variant mjx \
+      budget $((secs * 32 / 100)) python3 benchmarks/env_throughput.py "$@" \
+        --time-budget $((secs * 26 / 100)) --out-dir "$stage/warp_rate"
+      budget $((secs * 43 / 100)) "${rate_cmd[@]}" --variant mjx \
         --variant warp:env_kwargs.physics=warp
       if python3 -c "import gymnasium.envs.mujoco" 2>/dev/null; then
-        budget $((secs * 30 / 100)) python3 -m pytest -q -p no:cacheprovider \
-          tests/test_locomotion.py -k "warp" -s 2>&1 | grep -v "^Module " | tail -20
+        JAX_PLATFORMS=cuda budget $((secs * 25 / 100)) python3 -m pytest -q -p no:cacheprovider \
+          tests/test_locomotion.py -k "warp" -s --tb=short 2>&1 | grep -v "^Module " | tail -40
       else echo "warp_rate: no gymnasium here: the fidelity tests on warp need it (fetch-wheels.sh extras)"; fi ;;
   esac
 }

@@ -92,7 +92,7 @@ def _ref_obs(name, qpos, qvel, action):
 def rollout(name: str, physics: str = "mjx"):
     """The one compiled program of env `name`, run once: per-step (B, ...) outputs as numpy.
     The B = 2 starts are made in one vmap (physics="warp" takes no states stacked after)."""
-    env = envs.make(name, physics=physics)
+    env = envs.make(name, physics=physics, **({"warp_max_envs": B} if physics == "warp" else {}))
     qpos0, qvel0, acts, _, _ = reference(name)
 
     def start(slot):  # slot 0: gymnasium's reset; slot 1: a reset 3 steps before the limit
@@ -469,9 +469,10 @@ def test_warp_physics_is_refused_in_one_line_without_warp_lang(monkeypatch):
             envs.make(name, physics="warp", include_cfrc_ext_in_observation=False)
 
 
-def _warp_and_mjx_rollouts(name, num_envs, steps, episode_length):
-    """(observations, rewards, done) of physics "mjx" and "warp" from the same keys and
-    actions: a vmapped reset, then a scan of vmapped `step_with_auto_reset`."""
+def _warp_and_mjx_rollouts(name, num_envs, steps, episode_length, warp_max_envs=None):
+    """(observations, rewards, done) of physics "mjx" and "warp" (sized for `warp_max_envs`,
+    default `num_envs`) from the same keys and actions: a vmapped reset, then a scan of vmapped
+    `step_with_auto_reset`."""
     pytest.importorskip("warp")
     keys = jax.random.split(jax.random.key(0), num_envs)
     action_size = envs.make(name).action_size
@@ -479,7 +480,8 @@ def _warp_and_mjx_rollouts(name, num_envs, steps, episode_length):
                           jnp.float32)
     out = {}
     for physics in ("mjx", "warp"):
-        env = envs.make(name, physics=physics, episode_length=episode_length)
+        sizes = {"warp_max_envs": warp_max_envs or num_envs} if physics == "warp" else {}
+        env = envs.make(name, physics=physics, episode_length=episode_length, **sizes)
 
         @jax.jit
         def run(keys, actions):
@@ -506,6 +508,20 @@ def test_warp_physics_steps_as_mjx_across_auto_resets(name, obs_tol):
     assert done[7].all() and done[15].all() and done.sum() == 2 * 3
     np.testing.assert_allclose(w_obs, obs, atol=obs_tol)
     np.testing.assert_allclose(w_reward, reward, atol=1e-3)
+
+
+def test_warp_contacts_are_sized_for_warp_max_envs():
+    """MuJoCo Warp's contact arrays are one for every env of a call (`warp_max_envs` times its
+    per-env default of 48). 64 HalfCheetah envs on the arrays of one env drop contacts (on the
+    GPU such a batch printed "broadphase overflow", 2026-12-25) and leave MJX's trajectory within
+    4 steps; sized for 64 they stay on it (16 envs on one env's arrays did not overflow).
+    Against mjx, measured on a CPU: max |d obs| 11.9 on the short arrays, 5.1e-3 sized."""
+    pytest.importorskip("warp")
+    assert envs.make("Hopper", physics="warp", warp_max_envs=5)._data0._impl.naconmax == 5 * 48
+    (obs, _, _), (short_obs, _, _) = _warp_and_mjx_rollouts("HalfCheetah", 64, 4, 1000, 1).values()
+    (_, _, _), (sized_obs, _, _) = _warp_and_mjx_rollouts("HalfCheetah", 64, 4, 1000).values()
+    np.testing.assert_allclose(sized_obs, obs, atol=2e-2)
+    assert np.abs(short_obs - obs).max() > 1.0
 
 
 @pytest.mark.parametrize("name", ["HalfCheetah", "HalfCheetah-NonExploitable", "Hopper", "Walker2d"])

@@ -136,7 +136,8 @@ class LocomotionEnv(Env):
     def __init__(self, *, previous_action: bool = False, episode_length: int = 1000,
                  reset_noise_scale: float | None = None, integrator: str | None = None,
                  solver_iterations: int | None = None, ls_iterations: int | None = None,
-                 contacts: str = "all", physics: str = "mjx", **task_settings):
+                 contacts: str = "all", physics: str = "mjx", warp_max_envs: int = 8192,
+                 **task_settings):
         """Settings (defaults are gymnasium's unless said otherwise):
 
         previous_action: append the previously executed action (zeros after a reset) to the
@@ -155,6 +156,11 @@ class LocomotionEnv(Env):
             slower; observations of qpos, qvel and the previous action only) or "warp" (MJX
             through MuJoCo Warp, for NVIDIA GPUs; needs warp-lang; observations of qpos, qvel
             and the previous action only).
+        warp_max_envs: physics="warp" only: the most envs one call steps (every seed's and the
+            evaluation's together), 8192. MuJoCo Warp's contact arrays are one for all envs of
+            a call, sized at construction: MuJoCo Warp's per-env default (48 here) times this.
+            Past it contacts are dropped, which Warp reports as "broadphase overflow" lines
+            (a 64-env batch on the one-env default did, 2026-12-25: benchmarks/RESULTS.md).
         **task_settings: the task's `defaults` (reward weights, healthy ranges, observation
             switches, `terminate_when_unhealthy`, ...).
         """
@@ -163,7 +169,8 @@ class LocomotionEnv(Env):
             raise ValueError(f"{type(self).__name__}: unknown setting {unknown[0]!r}; accepted: "
                              + ", ".join(["previous_action", "episode_length", "reset_noise_scale",
                                           "integrator", "solver_iterations", "ls_iterations",
-                                          "contacts", "physics", *sorted(self.defaults)]))
+                                          "contacts", "physics", "warp_max_envs",
+                                          *sorted(self.defaults)]))
         self.settings = {**self.defaults, **task_settings}
         self.previous_action = bool(previous_action)
         self.episode_length = int(episode_length)
@@ -179,6 +186,9 @@ class LocomotionEnv(Env):
         if physics not in _PHYSICS:
             raise ValueError(f"physics={physics!r}; accepted: {', '.join(_PHYSICS)}")
         self.physics_backend = physics
+        if int(warp_max_envs) != warp_max_envs or warp_max_envs < 1:
+            raise ValueError(f"warp_max_envs={warp_max_envs!r}; accepted: a whole number >= 1")
+        self.warp_max_envs = int(warp_max_envs)
         it, ls = self.default_solver
         self.solver_iterations = int(it if solver_iterations is None else solver_iterations)
         self.ls_iterations = int(ls if ls_iterations is None else ls_iterations)
@@ -212,9 +222,12 @@ class LocomotionEnv(Env):
             body_geoms = mj_model.geom_bodyid != 0
             mj_model.geom_conaffinity[body_geoms] = 0
         self.mj_model = mj_model
-        if physics == "warp":  # (Warp's make_data takes the MjModel)
+        if physics == "warp":  # (Warp's make_data takes the MjModel; its default naconmax is
+            # its per-env default for one env)
             self.mjx_model = mjx.put_model(mj_model, impl="warp")
-            self._data0 = mjx.make_data(mj_model, impl="warp")
+            per_env = mjx.make_data(mj_model, impl="warp")._impl.naconmax
+            self._data0 = mjx.make_data(mj_model, impl="warp",
+                                        naconmax=per_env * self.warp_max_envs)
         else:
             self.mjx_model = mjx.put_model(mj_model)
             self._data0 = mjx.make_data(self.mjx_model)
