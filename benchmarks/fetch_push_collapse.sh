@@ -8,7 +8,9 @@
 #   bash benchmarks/fetch_push_collapse.sh OUT_DIR SECONDS [VARIANT ...]
 #       default variants: her_preset her_lr8e-4 her_clip49 her_flax_init uvd_preset
 #       (also her_clip, her_linear_clip; her_torch_init and her_lr2e-4, the preset's since issue
-#       23's fixes: torch's init, then the paper's 2e-4 for TD3 and HER)
+#       23's fixes: torch's init, then the paper's 2e-4 for TD3 and HER; td3_preset, Figure 2's
+#       TD3: with SEEDS=5, "td3_preset her_preset uvd_preset" are Figure 2's FetchPush runs, side
+#       by side, whose steps_per_second add up to issue 24's aggregate rate)
 #   env: WORK (default /root/vdx-collapse), SEEDS (8), SEED (config.seed, the key the SEEDS
 #        seeds are split from; default 0), STEPS (train steps, default 15625 = 1M env steps per
 #        seed at 64 envs, issue 23's mark), CKPT_MINUTES (1.5), VARIANT_ARG (":smoke" for a CPU
@@ -40,6 +42,7 @@ overrides() {  # VARIANT -> config file and overrides
     her_torch_init) echo "experiments/fetch_push_her.py --config.network_init=torch" ;;           # the authors' torch init (the preset's)
     her_flax_init) echo "experiments/fetch_push_her.py --config.network_init=flax" ;;             # the preset before issue 23's fix
     uvd_preset) echo "experiments/fetch_push_uvd.py" ;;
+    td3_preset) echo "experiments/fetch_push_td3.py" ;;  # Figure 2's third learner (issue 24's aggregate rate)
     *) echo "unknown variant $1" >&2; return 1 ;;
   esac
 }

@@ -27,6 +27,8 @@
 #                 saturates without the penalty too"); VDI_CKPT_MINUTES as halfcheetah_vdi's
 #   halfcheetah_vdi  the HalfCheetah VDI preset (vdi.actor_preactivation_l2 1e-3, margin 3 from update
 #                 250k), 3 seeds (issue 25);
+#                 VDI_PHYSICS (the env's physics, default the preset's mjx; warp needs warp-lang
+#                 as warp_rate does);
 #                 VDI_CKPT_MINUTES (default 1.5): its 1.5M-transition buffers make each checkpoint
 #                 large, and a SIGINT saves at the chunk's end anyway (given KILL_AFTER for it),
 #                 so a chain of calls on one warm machine needs few within a call
@@ -60,6 +62,13 @@
 #                 (JAX_PLATFORMS=cuda: the suite's conftest picks the CPU, where Warp needs the
 #                 compiler warp_parts.sh leaves out). Needs warp-lang in /tmp/site first:
 #                 benchmarks/warp_parts.sh (its parts travel over two calls before this)
+#   warp_check    MuJoCo Warp on the GPU after warp_rate (issue 24, item 1), 55/45% of the
+#                 budget: the warp tests and gymnasium's fidelity tests of mjx for the same envs
+#                 on the card, at matmul precision highest (the trainer's: at JAX's default,
+#                 TF32, warp and mjx rollouts differed by 0.095 where the CPU's tolerance is
+#                 0.01, 2026-12-25); then HalfCheetah VDI's 3-seed rate on warp with contact
+#                 arrays for the program's 300 envs against the default 8192. Needs warp-lang as
+#                 warp_rate does
 #
 # Lessons of the 2026-12-21 call (benchmarks/RESULTS.md, GPU ledger): five processes compiling at
 # once on 16 cores left every one compiling after 330 s, so run one or two jobs per call for what
@@ -114,10 +123,14 @@
 #            of HER as two sets of 4 seeds, one per session: COLLAPSE_SEEDS=4 COLLAPSE_SEED=0
 #            (then 1) with COLLAPSE_VARIANTS=her_preset (1M fits when the first chunk makes
 #            >= 11.5 train steps/s); plot_fetch_seeds.py --run "her:preset=A+B" joins them
+#   issue 24's item 2, Figure 2's FetchPush runs on one card (3 learners x 5 seeds, one process
+#            each): COLLAPSE_VARIANTS="td3_preset her_preset uvd_preset" COLLAPSE_SEEDS=5 bash
+#            benchmarks/gpu_session.sh $OUT collapse:540; the aggregate updates/s is the sum over
+#            the three of steps_per_second x 64 updates x 5 seeds in the chunks that overlap
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
-JOBS=" humanoid_ppo humanoid_vdi humanoid_vdi_l2 halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_margin vdi_rate vdi_ls vdi_profile imitation_profile vdi_chunk env_rate warp_rate "
+JOBS=" humanoid_ppo humanoid_vdi humanoid_vdi_l2 halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_margin vdi_rate vdi_ls vdi_profile imitation_profile vdi_chunk env_rate warp_rate warp_check "
 for spec in "$@"; do  # every job checked before any starts
   name=${spec%%:*}; secs=${spec#*:}
   [[ $JOBS == *" $name "* ]] || {
@@ -159,6 +172,8 @@ collect() {  # the runners' metrics and configs (a run dir for vdx.plot) into st
 
 cfg() { echo "experiments/$1.py${SMOKE:+:smoke}"; }
 budget() { timeout -s INT -k "${KILL_AFTER:-30}" "$@"; }  # KILL_AFTER: the SIGKILL's delay
+# the warp jobs' tests run on the card (the suite's conftest would pick the CPU), under SMOKE here
+test_platform=$([ -n "$SMOKE" ] && echo cpu || echo cuda)
 
 # XLA's compile-time lever left in jax 0.11's XLA: no autotuning (issue 24; its
 # --xla_gpu_enable_llvm_module_compilation_parallelism is an unknown flag there, fatal at start:
@@ -196,7 +211,8 @@ job() {  # NAME SECONDS
         --config.eval_every="$([ -n "$SMOKE" ] && echo 100 || echo 1000)" ;;
     halfcheetah_vdi)
       budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" --workdir "$ROOT/halfcheetah_vdi" \
-        --config.num_seeds=3 --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" ;;
+        --config.num_seeds=3 --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" \
+        ${VDI_PHYSICS:+--config.env_kwargs.physics="$VDI_PHYSICS"} ;;
     vdi_grid_a|vdi_grid_b)
       [ "$name" = vdi_grid_a ] && grid='[0,0,0,1e-3,1e-3,1e-3,1e-2,1e-2,1e-2]' ||
         grid='[3e-3,3e-3,3e-3,3e-2,3e-2,3e-2,1e-1,1e-1,1e-1]'
@@ -274,9 +290,18 @@ job() {  # NAME SECONDS
       budget $((secs * 43 / 100)) "${rate_cmd[@]}" --variant mjx \
         --variant warp:env_kwargs.physics=warp
       if python3 -c "import gymnasium.envs.mujoco" 2>/dev/null; then
-        JAX_PLATFORMS=cuda budget $((secs * 25 / 100)) python3 -m pytest -q -p no:cacheprovider \
+        JAX_PLATFORMS=$test_platform budget $((secs * 25 / 100)) python3 -m pytest -q -p no:cacheprovider \
           tests/test_locomotion.py -k "warp" -s --tb=short 2>&1 | grep -v "^Module " | tail -40
       else echo "warp_rate: no gymnasium here: the fidelity tests on warp need it (fetch-wheels.sh extras)"; fi ;;
+    warp_check)
+      python3 -c "import warp" || {
+        echo "warp_check: no warp-lang here: bash benchmarks/warp_parts.sh install first"; return; }
+      JAX_PLATFORMS=$test_platform JAX_DEFAULT_MATMUL_PRECISION=highest budget $((secs * 55 / 100)) \
+        python3 -m pytest -q -p no:cacheprovider tests/test_locomotion.py -s --tb=short \
+        -k "warp or (test_env and (HalfCheetah or Hopper or Walker2d))" 2>&1 \
+        | grep -v -E "^Module |limit reached|To disable|settotalmass|^[0-9:]* *$" | tail -60
+      budget $((secs * 45 / 100)) "${rate_cmd[@]}" --variant warp:env_kwargs.physics=warp \
+        --variant warp300:env_kwargs.physics=warp,env_kwargs.warp_max_envs=300 ;;
   esac
 }
 

@@ -156,7 +156,7 @@ def _check_fidelity(name, physics="mjx"):
     term = _first(out["terminated"][:, 0])
     n = min(len(ref_r), term or T)
     err = np.abs(out["reward"][:n, 0] - ref_r[:n])
-    print(f"{name}: termination gym {ref_term} mjx {term}; max |dr| first {early}: "
+    print(f"{name}: termination gym {ref_term} {physics} {term}; max |dr| first {early}: "
           f"{err[:early].max():.2e}, mean |dr| over {n} steps: {err.mean():.3f}")
     assert err[:early].max() <= tol_early
     assert err.mean() <= tol_mean
@@ -452,8 +452,9 @@ def test_c_physics_refuses_what_it_cannot_compute():
 def test_warp_physics_is_refused_in_one_line_without_warp_lang(monkeypatch):
     """physics="warp" without the warp-lang package, with an observation that needs a forward
     pass, and for the envs whose reward reads the contact forces (Ant, the Humanoids: MJX's
-    rne_postconstraint is JAX-only; found running Humanoid-NonExploitable on Warp), are one-line
-    errors naming the setting and what is accepted, before any model is put on a device."""
+    rne_postconstraint is JAX-only; found running Humanoid-NonExploitable on Warp), and a
+    `warp_max_envs` that is no whole number >= 1, are one-line errors naming the setting and
+    what is accepted, before any model is put on a device."""
     from mujoco.mjx import warp as mjx_warp
     monkeypatch.setattr(mjx_warp, "WARP_INSTALLED", False)
     with pytest.raises(ValueError, match="physics='warp' needs the warp-lang package \\(pip "
@@ -467,6 +468,9 @@ def test_warp_physics_is_refused_in_one_line_without_warp_lang(monkeypatch):
         with pytest.raises(ValueError, match="physics='warp': .*'s reward reads the contact "
                            "forces .* accepted: physics='mjx' or 'mujoco'"):
             envs.make(name, physics="warp", include_cfrc_ext_in_observation=False)
+    for bad in (0, 1.5):  # the size of Warp's contact arrays, in envs
+        with pytest.raises(ValueError, match=f"warp_max_envs={bad}; accepted: a whole number >= 1"):
+            envs.make("Hopper", physics="warp", warp_max_envs=bad)
 
 
 def _warp_and_mjx_rollouts(name, num_envs, steps, episode_length, warp_max_envs=None):
