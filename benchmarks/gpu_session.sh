@@ -69,6 +69,9 @@
 #                 0.01, 2026-12-25); then HalfCheetah VDI's 3-seed rate on warp with contact
 #                 arrays for the program's 300 envs against the default 8192. Needs warp-lang as
 #                 warp_rate does
+#   warp_humanoid  Humanoid VDI's 3-seed rate on mjx and on warp (issues 24, 25: the headline's env
+#                 on warp since its contact cost reads Warp's own cfrc_ext; the mjx rate was 221
+#                 updates/s per seed, its compile 97.6 s, H200); needs warp-lang as warp_rate does
 #
 # Lessons of the 2026-12-21 call (benchmarks/RESULTS.md, GPU ledger): five processes compiling at
 # once on 16 cores left every one compiling after 330 s, so run one or two jobs per call for what
@@ -130,7 +133,7 @@
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
-JOBS=" humanoid_ppo humanoid_vdi humanoid_vdi_l2 halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_margin vdi_rate vdi_ls vdi_profile imitation_profile vdi_chunk env_rate warp_rate warp_check "
+JOBS=" humanoid_ppo humanoid_vdi humanoid_vdi_l2 halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_margin vdi_rate vdi_ls vdi_profile imitation_profile vdi_chunk env_rate warp_rate warp_check warp_humanoid "
 for spec in "$@"; do  # every job checked before any starts
   name=${spec%%:*}; secs=${spec#*:}
   [[ $JOBS == *" $name "* ]] || {
@@ -179,11 +182,15 @@ test_platform=$([ -n "$SMOKE" ] && echo cpu || echo cuda)
 # --xla_gpu_enable_llvm_module_compilation_parallelism is an unknown flag there, fatal at start:
 # benchmarks/RESULTS.md, GPU ledger, 2026-12-24 05:56)
 fast_flags="--xla_gpu_autotune_level=0"
-# the 3-seed HalfCheetah VDI rate (vdi_rate, vdi_ls): the presets' 100 envs and 10 updates
-rate_cmd=(python3 benchmarks/throughput.py --config "$(cfg halfcheetah_vdi)" --seeds 3
-          --out "$stage/throughput_vdi_halfcheetah.json" --append)
-if [ -n "$SMOKE" ]; then rate_cmd+=(--envs 4 --set updates_per_train_step=2 --chunk 2 --repeats 1)
-else rate_cmd+=(--envs 100 --set updates_per_train_step=10 --chunk 200 --repeats 2); fi
+# the 3-seed VDI rate of TASK's preset (vdi_rate, vdi_ls, the warp jobs): the presets' 100 envs and
+# 10 updates; sets the array rate_cmd (HalfCheetah's unless a job sets another in its subshell)
+set_rate_cmd() {
+  rate_cmd=(python3 benchmarks/throughput.py --config "$(cfg "$1_vdi")" --seeds 3
+            --out "$stage/throughput_vdi_$1.json" --append)
+  if [ -n "$SMOKE" ]; then rate_cmd+=(--envs 4 --set updates_per_train_step=2 --chunk 2 --repeats 1)
+  else rate_cmd+=(--envs 100 --set updates_per_train_step=10 --chunk 200 --repeats 2); fi
+}
+set_rate_cmd halfcheetah
 
 job() {  # NAME SECONDS
   local name=$1 secs=$2 grid
@@ -280,7 +287,7 @@ job() {  # NAME SECONDS
       python3 -c "import warp" || {
         echo "warp_rate: no warp-lang here: bash benchmarks/warp_parts.sh install first"; return; }
       local specs=() e
-      for e in HalfCheetah-NonExploitable Hopper; do  # (not Ant, Humanoid: refused)
+      for e in HalfCheetah-NonExploitable Hopper; do  # (Ant, Humanoid: observations need a forward pass)
         specs+=("$e" "$e:physics=warp"); done
       if [ -n "$SMOKE" ]; then set -- --envs HalfCheetah HalfCheetah:physics=warp --batches 4 \
         --steps 2 --no-latency
@@ -302,6 +309,11 @@ job() {  # NAME SECONDS
         | grep -v -E "^Module |limit reached|To disable|settotalmass|^[0-9:]* *$" | tail -60
       budget $((secs * 45 / 100)) "${rate_cmd[@]}" --variant warp:env_kwargs.physics=warp \
         --variant warp300:env_kwargs.physics=warp,env_kwargs.warp_max_envs=300 ;;
+    warp_humanoid)  # the headline's env on each physics: Humanoid VDI's 3-seed rate
+      python3 -c "import warp" || {
+        echo "warp_humanoid: no warp-lang here: bash benchmarks/warp_parts.sh install first"; return; }
+      set_rate_cmd humanoid
+      budget "$secs" "${rate_cmd[@]}" --variant mjx --variant warp:env_kwargs.physics=warp ;;
   esac
 }
 

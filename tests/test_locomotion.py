@@ -451,10 +451,8 @@ def test_c_physics_refuses_what_it_cannot_compute():
 # ------------------------------------------------------------------ physics="warp" (MuJoCo Warp)
 def test_warp_physics_is_refused_in_one_line_without_warp_lang(monkeypatch):
     """physics="warp" without the warp-lang package, with an observation that needs a forward
-    pass, and for the envs whose reward reads the contact forces (Ant, the Humanoids: MJX's
-    rne_postconstraint is JAX-only; found running Humanoid-NonExploitable on Warp), and a
-    `warp_max_envs` that is no whole number >= 1, are one-line errors naming the setting and
-    what is accepted, before any model is put on a device."""
+    pass, and with a `warp_max_envs` that is no whole number >= 1, are one-line errors naming
+    the setting and what is accepted, before any model is put on a device."""
     from mujoco.mjx import warp as mjx_warp
     monkeypatch.setattr(mjx_warp, "WARP_INSTALLED", False)
     with pytest.raises(ValueError, match="physics='warp' needs the warp-lang package \\(pip "
@@ -464,10 +462,6 @@ def test_warp_physics_is_refused_in_one_line_without_warp_lang(monkeypatch):
     assert "\n" not in str(e.value)
     with pytest.raises(ValueError, match="physics='warp'.*include_\\*_in_observation"):
         envs.make("Humanoid", physics="warp")
-    for name in ("Ant", "Humanoid-NonExploitable"):  # their contact cost: rne_postconstraint
-        with pytest.raises(ValueError, match="physics='warp': .*'s reward reads the contact "
-                           "forces .* accepted: physics='mjx' or 'mujoco'"):
-            envs.make(name, physics="warp", include_cfrc_ext_in_observation=False)
     for bad in (0, 1.5):  # the size of Warp's contact arrays, in envs
         with pytest.raises(ValueError, match=f"warp_max_envs={bad}; accepted: a whole number >= 1"):
             envs.make("Hopper", physics="warp", warp_max_envs=bad)
@@ -528,9 +522,36 @@ def test_warp_contacts_are_sized_for_warp_max_envs():
     assert np.abs(short_obs - obs).max() > 1.0
 
 
-@pytest.mark.parametrize("name", ["HalfCheetah", "HalfCheetah-NonExploitable", "Hopper", "Walker2d"])
+def test_warp_contact_cost_is_warps_own_cfrc_ext():
+    """On warp, Humanoid's contact cost reads the `cfrc_ext` Warp's step computes
+    (`run_rne_postconstraint`), since MJX's `rne_postconstraint` is JAX-only: over 40 steps of a
+    constant action, from none (the first 9 steps) to a fall's impact, it is MJX's (measured on
+    a CPU: within 3.3e-5, the largest cost 3.48)."""
+    pytest.importorskip("warp")
+    costs = {}
+    for physics in ("mjx", "warp"):
+        env = envs.make("Humanoid-NonExploitable", physics=physics,
+                        **({"warp_max_envs": 2} if physics == "warp" else {}))
+        assert not physics == "warp" or env.mjx_model.opt._impl.run_rne_postconstraint
+
+        @jax.jit
+        def run(keys):
+            def body(s, _):
+                s = jax.vmap(lambda x: envs.step_with_auto_reset(
+                    env, x, jnp.full((env.action_size,), 0.3)))(s)
+                return s, s.data.metrics["reward_contact"]
+            return jax.lax.scan(body, jax.vmap(env.reset)(keys), None, length=40)[1]
+
+        costs[physics] = np.asarray(run(jax.random.split(jax.random.key(0), 2)))
+    assert np.abs(costs["mjx"][:9]).max() == 0 and np.abs(costs["mjx"]).max() > 1.0
+    np.testing.assert_allclose(costs["warp"], costs["mjx"], atol=1e-3)
+
+
+@pytest.mark.parametrize("name", ["Humanoid-NonExploitable", "HalfCheetah",
+                                  "HalfCheetah-NonExploitable", "Hopper", "Walker2d"])
 def test_warp_physics_matches_gymnasium(name):
     """The gymnasium fidelity check of `test_env` (rewards per step and termination against C
-    MuJoCo's gymnasium env, observations from the same states) on physics="warp"."""
+    MuJoCo's gymnasium env, observations from the same states) on physics="warp"; for
+    Humanoid-NonExploitable its contact cost reads Warp's own cfrc_ext."""
     pytest.importorskip("warp")
     _check_fidelity(name, "warp")

@@ -48,8 +48,10 @@ Warp kernels MJX calls through JAX's FFI; needs `warp-lang`, `pip install -e '.[
 float32 as MJX, for NVIDIA GPUs (it runs on a CPU, slowly, for tests). A batch of its states must
 come from a vmapped `reset` (Warp's arrays of contacts are not per env, so states reset one by one
 and then stacked are refused), and the auto-reset takes the backend's internal arrays from the
-stepped state (`select`). Observations needing a forward pass, and Ant's and Humanoid's rewards
-(their contact cost reads `mjx.rne_postconstraint`, JAX-only in MJX), are not offered on it.
+stepped state (`select`). Its contact arrays, one set for all envs of a call, are sized for
+`warp_max_envs` envs. Ant's and Humanoid's contact cost reads Warp's own `cfrc_ext` (its step
+runs rne_postconstraint; MJX's `rne_postconstraint` is JAX-only). Observations needing a forward
+pass are not offered on it.
 
 Extra hooks: `physics(state) -> (qpos, qvel)`, `observe(qpos, qvel, previous_action) -> obs`,
 `nq`, `nv`, `metrics(state) -> dict` (the reward terms of the last step; they live in
@@ -104,6 +106,22 @@ def _require_warp() -> None:
     # (about 60 for a locomotion step) in every process, into the runner's console
     mjx_warp.warp.config.log_level = max(mjx_warp.warp.config.log_level,
                                          mjx_warp.warp.LOG_WARNING)
+
+
+def _warp_model(mj_model: mujoco.MjModel, contact_forces: bool) -> mjx.Model:
+    """MJX's Model on MuJoCo Warp (`mjx.put_model(impl="warp")`). With `contact_forces` Warp's
+    step ends with its own rne_postconstraint, so `Data._impl.cfrc_ext` holds what the C path's
+    `mj_rnePostConstraint` after `mj_step` gives (Ant's and Humanoid's contact cost; MJX's
+    `rne_postconstraint` runs on its JAX physics only). Warp's lines for reaching the solver's
+    and the line search's iteration caps are off: the presets cap them (`default_solver`), and
+    MJX's JAX physics meets the same caps without a word (1,148 and 927 such lines in one 9-minute
+    GPU call, 2026-12-25); its overflow lines stay on."""
+    from mujoco.mjx.third_party import mujoco_warp as mjw  # (warp-lang only: `_require_warp`)
+    model = mjx.put_model(mj_model, impl="warp")
+    caps = int(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
+    option = model.opt._impl.replace(run_rne_postconstraint=bool(contact_forces),
+                                     warn_overflow=model.opt._impl.warn_overflow & ~caps)
+    return model.replace(opt=model.opt.replace(_impl=option))
 
 
 def _field(data: mjx.Data, name: str) -> jax.Array:
@@ -201,10 +219,6 @@ class LocomotionEnv(Env):
                              "settings needs a forward pass (cinert, cvel, qfrc_actuator or "
                              "cfrc_ext); accepted: physics='mjx', or every "
                              "include_*_in_observation setting False")
-        if physics == "warp" and self.reward_reads_contact_forces:
-            raise ValueError(f"physics='warp': {type(self).__name__}'s reward reads the contact "
-                             "forces (cfrc_ext, mj_rnePostConstraint), which MJX computes on its "
-                             "JAX physics only; accepted: physics='mjx' or 'mujoco'")
         if physics == "warp":
             _require_warp()
 
@@ -224,7 +238,7 @@ class LocomotionEnv(Env):
         self.mj_model = mj_model
         if physics == "warp":  # (Warp's make_data takes the MjModel; its default naconmax is
             # its per-env default for one env)
-            self.mjx_model = mjx.put_model(mj_model, impl="warp")
+            self.mjx_model = _warp_model(mj_model, self.reward_reads_contact_forces)
             per_env = mjx.make_data(mj_model, impl="warp")._impl.naconmax
             self._data0 = mjx.make_data(mj_model, impl="warp",
                                         naconmax=per_env * self.warp_max_envs)
@@ -275,8 +289,8 @@ class LocomotionEnv(Env):
 
     # ------------------------------------------------------------------------ task hooks (abc)
     needs_forward = False  # whether the observation needs a forward pass (derived quantities)
-    # whether the reward reads the contact forces (cfrc_ext from `mjx.rne_postconstraint`, which
-    # MJX runs on its JAX physics only: physics="warp" refuses such an env)
+    # whether the reward reads the contact forces (cfrc_ext: `mjx.rne_postconstraint` on the JAX
+    # physics, Warp's step's own under physics="warp", the host's on "mujoco")
     reward_reads_contact_forces = False
 
     def _base_obs(self, qpos: jax.Array, qvel: jax.Array, data: mjx.Data | None) -> jax.Array:
@@ -406,7 +420,7 @@ class LocomotionEnv(Env):
     def _stale_cfrc_ext(self, data: mjx.Data) -> jax.Array:
         """gymnasium's `cfrc_ext` for the contact cost: `mj_rnePostConstraint` on the Data the
         last `mj_step` left (the C path computes it on the host, `_mujoco_step`)."""
-        if self.physics_backend == "mujoco":
+        if self.physics_backend in ("mujoco", "warp"):  # (warp: Warp's step computed it)
             return _field(data, "cfrc_ext")
         return _field(mjx.rne_postconstraint(self.mjx_model, data), "cfrc_ext")
 
