@@ -27,8 +27,8 @@
 #                 saturates without the penalty too"); VDI_CKPT_MINUTES as halfcheetah_vdi's
 #   halfcheetah_vdi  the HalfCheetah VDI preset (vdi.actor_preactivation_l2 1e-3, margin 3 from update
 #                 250k), 3 seeds (issue 25);
-#                 VDI_PHYSICS (the env's physics, default the preset's mjx; warp needs warp-lang
-#                 as warp_rate does);
+#                 VDI_PHYSICS (the env's physics for every vdx.run VDI job, default the presets'
+#                 mjx; warp needs warp-lang as warp_rate does);
 #                 VDI_CKPT_MINUTES (default 1.5): its 1.5M-transition buffers make each checkpoint
 #                 large, and a SIGINT saves at the chunk's end anyway (given KILL_AFTER for it),
 #                 so a chain of calls on one warm machine needs few within a call
@@ -62,9 +62,9 @@
 #                 (JAX_PLATFORMS=cuda: the suite's conftest picks the CPU, where Warp needs the
 #                 compiler warp_parts.sh leaves out). Needs warp-lang in /tmp/site first:
 #                 benchmarks/warp_parts.sh (its parts travel over two calls before this)
-#   warp_check    MuJoCo Warp on the GPU after warp_rate (issue 24, item 1), 55/45% of the
-#                 budget: the warp tests and gymnasium's fidelity tests of mjx for the same envs
-#                 on the card, at matmul precision highest (the trainer's: at JAX's default,
+#   warp_check    MuJoCo Warp on the GPU after warp_rate (issue 24, item 1), 35/20/45% of the
+#                 budget: the warp tests, then gymnasium's fidelity tests of mjx for the same envs
+#                 (the reference), on the card at matmul precision highest (the trainer's: at JAX's default,
 #                 TF32, warp and mjx rollouts differed by 0.095 where the CPU's tolerance is
 #                 0.01, 2026-12-25); then HalfCheetah VDI's 3-seed rate on warp with contact
 #                 arrays for the program's 300 envs against the default 8192. Needs warp-lang as
@@ -80,6 +80,19 @@
 # KILL_AFTER (default 30): seconds from a job's SIGINT to its SIGKILL; the SIGINT lets the chunk in
 # progress finish and save, so a job whose chunk takes longer needs more (HalfCheetah VDI's chunk
 # of 2,000 train steps takes about 54 s on an H200, then its evaluation and checkpoint)
+#
+# The next session (after 2026-12-25 05:12's: warp 2.2-5.1x MJX's env rate and HalfCheetah VDI at
+# 771 updates/s per seed on an H100, its GPU fidelity not shown; Humanoid-NonExploitable runs on
+# warp since, checked on the CPU): warp first, since the parts must reach each fresh machine
+#   here:    git rev-parse --short HEAD > .commit (.warp_parts/ from `warp_parts.sh split`)
+#   calls 1, 2 (carry [".warp"], one part each, back to back): bash benchmarks/warp_parts.sh stash
+#   call 3 (carry [".whl", ".commit"]; <the wheel install>; bash benchmarks/warp_parts.sh install
+#            && ...): bash benchmarks/gpu_session.sh $OUT warp_check:540
+#   call 4, the same install line: bash benchmarks/gpu_session.sh $OUT warp_humanoid:480
+#   the rest, if warp passed: KILL_AFTER=120 VDI_CKPT_MINUTES=4 VDI_PHYSICS=warp bash
+#            benchmarks/gpu_session.sh $OUT humanoid_vdi_l2:<what is left less 60>, or the
+#            HalfCheetah preset on warp (halfcheetah_vdi, VDI_PHYSICS=warp) for the runner's rate
+#            there. A machine lost mid-way takes the stash: the two stash calls again
 #
 # A session's 30 device minutes, for example (after 2026-12-24 23:54's: 6 HalfCheetah VDI seeds
 # alone on an H100 over three chained calls reached 480k updates per seed at 39.1 train steps/s;
@@ -209,13 +222,15 @@ job() {  # NAME SECONDS
         bash benchmarks/fetch_push_collapse.sh "$stage/collapse" "$secs" "${variants[@]}" ;;
     humanoid_vdi)
       budget "$secs" python3 -m vdx.run --config "$(cfg humanoid_vdi)" --workdir "$ROOT/humanoid_vdi" \
-        --config.num_seeds=3 --config.checkpoint_minutes=1.5 ;;
+        --config.num_seeds=3 --config.checkpoint_minutes=1.5 \
+        ${VDI_PHYSICS:+--config.env_kwargs.physics="$VDI_PHYSICS"} ;;
     humanoid_vdi_l2)  # chunks (= evaluations) of 1,000 train steps, not 2,000: a SIGINT waits
       # for the chunk in progress, and 2,000 took 115 s at 3 seeds (H200)
       budget "$secs" python3 -m vdx.run --config "$(cfg humanoid_vdi)" --workdir "$ROOT/$name" \
         --config.num_seeds=6 --config.sweep.actor_preactivation_l2='[0,0,0,1e-3,1e-3,1e-3]' \
         --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" \
-        --config.eval_every="$([ -n "$SMOKE" ] && echo 100 || echo 1000)" ;;
+        --config.eval_every="$([ -n "$SMOKE" ] && echo 100 || echo 1000)" \
+        ${VDI_PHYSICS:+--config.env_kwargs.physics="$VDI_PHYSICS"} ;;
     halfcheetah_vdi)
       budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" --workdir "$ROOT/halfcheetah_vdi" \
         --config.num_seeds=3 --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" \
@@ -231,7 +246,8 @@ job() {  # NAME SECONDS
       budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" --workdir "$ROOT/$name" \
         --config.num_seeds=6 --config.sweep.actor_preactivation_margin="${VDI_MARGIN_SWEEP:-[3,3,3,5,5,5]}" \
         --config.vdi.actor_preactivation_margin_from="${VDI_MARGIN_FROM:-$([ -n "$SMOKE" ] && echo 50 || echo 250000)}" \
-        --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" ;;
+        --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" \
+        ${VDI_PHYSICS:+--config.env_kwargs.physics="$VDI_PHYSICS"} ;;
     vdi_rate)  # twice, one after the other, half the budget each, no persistent cache
       # (compile_s is a cold compile): no autotuning, then XLA's defaults. (Command buffers for
       # WHILE and CONDITIONAL bought nothing: 547 against 544 updates/s per seed, RESULTS.md)
@@ -303,10 +319,13 @@ job() {  # NAME SECONDS
     warp_check)
       python3 -c "import warp" || {
         echo "warp_check: no warp-lang here: bash benchmarks/warp_parts.sh install first"; return; }
-      JAX_PLATFORMS=$test_platform JAX_DEFAULT_MATMUL_PRECISION=highest budget $((secs * 55 / 100)) \
-        python3 -m pytest -q -p no:cacheprovider tests/test_locomotion.py -s --tb=short \
-        -k "warp or (test_env and (HalfCheetah or Hopper or Walker2d))" 2>&1 \
-        | grep -v -E "^Module |limit reached|To disable|settotalmass|^[0-9:]* *$" | tail -60
+      local tests
+      for tests in "35:warp" "20:test_env and (Humanoid-NonExploitable or HalfCheetah or Hopper or Walker2d)"; do
+        JAX_PLATFORMS=$test_platform JAX_DEFAULT_MATMUL_PRECISION=highest \
+          budget $((secs * ${tests%%:*} / 100)) python3 -m pytest -q -p no:cacheprovider \
+          tests/test_locomotion.py -s --tb=short -k "${tests#*:}" 2>&1 \
+          | grep -v -E "^Module |limit reached|To disable|settotalmass|^[0-9:]* *$" | tail -60
+      done
       budget $((secs * 45 / 100)) "${rate_cmd[@]}" --variant warp:env_kwargs.physics=warp \
         --variant warp300:env_kwargs.physics=warp,env_kwargs.warp_max_envs=300 ;;
     warp_humanoid)  # the headline's env on each physics: Humanoid VDI's 3-seed rate
