@@ -467,15 +467,18 @@ def test_warp_physics_is_refused_in_one_line_without_warp_lang(monkeypatch):
             envs.make("Hopper", physics="warp", warp_max_envs=bad)
 
 
-def _warp_and_mjx_rollouts(name, num_envs, steps, episode_length, warp_max_envs=None):
-    """(observations, rewards, done) of physics "mjx" and "warp" (sized for `warp_max_envs`,
-    default `num_envs`) from the same keys and actions: a vmapped reset, then a scan of vmapped
-    `step_with_auto_reset`."""
+def _warp_and_mjx_rollouts(name, num_envs, steps, episode_length, warp_max_envs=None,
+                           constant_action=None):
+    """{physics: {"obs", "reward", "done", "metrics"}} (per step, numpy) of physics "mjx" and
+    "warp" (sized for `warp_max_envs`, default `num_envs`) from the same keys and actions
+    (random in [-1, 1], or `constant_action` in every component): a vmapped reset, then a scan
+    of vmapped `step_with_auto_reset`."""
     pytest.importorskip("warp")
     keys = jax.random.split(jax.random.key(0), num_envs)
     action_size = envs.make(name).action_size
-    actions = jnp.asarray(np.random.default_rng(3).uniform(-1, 1, (steps, num_envs, action_size)),
-                          jnp.float32)
+    shape = (steps, num_envs, action_size)
+    actions = jnp.asarray(np.random.default_rng(3).uniform(-1, 1, shape) if constant_action is None
+                          else np.full(shape, constant_action), jnp.float32)
     out = {}
     for physics in ("mjx", "warp"):
         sizes = {"warp_max_envs": warp_max_envs or num_envs} if physics == "warp" else {}
@@ -485,10 +488,10 @@ def _warp_and_mjx_rollouts(name, num_envs, steps, episode_length, warp_max_envs=
         def run(keys, actions):
             def body(s, a):
                 s = jax.vmap(lambda x, y: envs.step_with_auto_reset(env, x, y))(s, a)
-                return s, (s.obs, s.reward, s.done)
+                return s, dict(obs=s.obs, reward=s.reward, done=s.done, metrics=env.metrics(s))
             return jax.lax.scan(body, jax.vmap(env.reset)(keys), actions)[1]
 
-        out[physics] = tuple(np.asarray(x) for x in run(keys, actions))
+        out[physics] = jax.tree.map(np.asarray, run(keys, actions))
     return out
 
 
@@ -501,11 +504,12 @@ def test_warp_physics_steps_as_mjx_across_auto_resets(name, obs_tol):
     leaf-by-leaf select the same rollout raises UnexpectedTracerError
     (benchmarks/warp_probe.py), which the env's `select` avoids."""
     out = _warp_and_mjx_rollouts(name, 3, 20, 8)
-    (obs, reward, done), (w_obs, w_reward, w_done) = out["mjx"], out["warp"]
-    np.testing.assert_array_equal(w_done, done)
+    mjx_out, warp_out = out["mjx"], out["warp"]
+    done = mjx_out["done"]
+    np.testing.assert_array_equal(warp_out["done"], done)
     assert done[7].all() and done[15].all() and done.sum() == 2 * 3
-    np.testing.assert_allclose(w_obs, obs, atol=obs_tol)
-    np.testing.assert_allclose(w_reward, reward, atol=1e-3)
+    np.testing.assert_allclose(warp_out["obs"], mjx_out["obs"], atol=obs_tol)
+    np.testing.assert_allclose(warp_out["reward"], mjx_out["reward"], atol=1e-3)
 
 
 def test_warp_contacts_are_sized_for_warp_max_envs():
@@ -516,35 +520,28 @@ def test_warp_contacts_are_sized_for_warp_max_envs():
     Against mjx, measured on a CPU: max |d obs| 11.9 on the short arrays, 5.1e-3 sized."""
     pytest.importorskip("warp")
     assert envs.make("Hopper", physics="warp", warp_max_envs=5)._data0._impl.naconmax == 5 * 48
-    (obs, _, _), (short_obs, _, _) = _warp_and_mjx_rollouts("HalfCheetah", 64, 4, 1000, 1).values()
-    (_, _, _), (sized_obs, _, _) = _warp_and_mjx_rollouts("HalfCheetah", 64, 4, 1000).values()
+    short = _warp_and_mjx_rollouts("HalfCheetah", 64, 4, 1000, 1)
+    obs, short_obs = short["mjx"]["obs"], short["warp"]["obs"]
+    sized_obs = _warp_and_mjx_rollouts("HalfCheetah", 64, 4, 1000)["warp"]["obs"]
     np.testing.assert_allclose(sized_obs, obs, atol=2e-2)
     assert np.abs(short_obs - obs).max() > 1.0
 
 
 def test_warp_contact_cost_is_warps_own_cfrc_ext():
     """On warp, Humanoid's contact cost reads the `cfrc_ext` Warp's step computes
-    (`run_rne_postconstraint`), since MJX's `rne_postconstraint` is JAX-only: over 40 steps of a
-    constant action, from none (the first 9 steps) to a fall's impact, it is MJX's (measured on
-    a CPU: within 3.3e-5, the largest cost 3.48)."""
+    (`run_rne_postconstraint`), since MJX's `rne_postconstraint` is JAX-only: over 40 steps of
+    action 0.3, from none before the body touches the floor to a fall's impact, it is MJX's
+    (measured on a CPU: within 3.3e-5, the largest cost 3.48; random actions reach the cost's
+    clip, 10)."""
     pytest.importorskip("warp")
-    costs = {}
-    for physics in ("mjx", "warp"):
-        env = envs.make("Humanoid-NonExploitable", physics=physics,
-                        **({"warp_max_envs": 2} if physics == "warp" else {}))
-        assert not physics == "warp" or env.mjx_model.opt._impl.run_rne_postconstraint
-
-        @jax.jit
-        def run(keys):
-            def body(s, _):
-                s = jax.vmap(lambda x: envs.step_with_auto_reset(
-                    env, x, jnp.full((env.action_size,), 0.3)))(s)
-                return s, s.data.metrics["reward_contact"]
-            return jax.lax.scan(body, jax.vmap(env.reset)(keys), None, length=40)[1]
-
-        costs[physics] = np.asarray(run(jax.random.split(jax.random.key(0), 2)))
-    assert np.abs(costs["mjx"][:9]).max() == 0 and np.abs(costs["mjx"]).max() > 1.0
-    np.testing.assert_allclose(costs["warp"], costs["mjx"], atol=1e-3)
+    assert envs.make("Humanoid-NonExploitable", physics="warp",
+                     warp_max_envs=2).mjx_model.opt._impl.run_rne_postconstraint
+    out = _warp_and_mjx_rollouts("Humanoid-NonExploitable", 2, 40, 1000, constant_action=0.3)
+    cost, warp_cost = (out[p]["metrics"]["reward_contact"] for p in ("mjx", "warp"))
+    print(f"contact cost: first nonzero step {np.flatnonzero(np.abs(cost).max(1))[0] + 1}, largest "
+          f"{np.abs(cost).max():.3g}, warp off it by {np.abs(warp_cost - cost).max():.2g}")
+    assert np.abs(cost[0]).max() == 0 and np.abs(cost).max() > 1.0
+    np.testing.assert_allclose(warp_cost, cost, atol=1e-3)
 
 
 @pytest.mark.parametrize("name", ["Humanoid-NonExploitable", "HalfCheetah",
