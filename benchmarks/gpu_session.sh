@@ -190,6 +190,16 @@ cfg() { echo "experiments/$1.py${SMOKE:+:smoke}"; }
 budget() { timeout -s INT -k "${KILL_AFTER:-30}" "$@"; }  # KILL_AFTER: the SIGKILL's delay
 # the warp jobs' tests run on the card (the suite's conftest would pick the CPU), under SMOKE here
 test_platform=$([ -n "$SMOKE" ] && echo cpu || echo cuda)
+locomotion_tests() {  # SECONDS EXPR: tests/test_locomotion.py -k EXPR there, Warp's repeated
+  # warning lines and gymnasium's settotalmass notes left out of the log
+  JAX_PLATFORMS=$test_platform budget "$1" python3 -m pytest -q -p no:cacheprovider \
+    tests/test_locomotion.py -s --tb=short -k "$2" 2>&1 \
+    | grep -v -E "^Module |limit reached|To disable|settotalmass|^[0-9:]* *$" | tail -60
+}
+need_warp() {  # JOB: status 1, and a line, unless warp-lang imports here
+  python3 -c "import warp" 2>/dev/null && return 0
+  echo "$1: no warp-lang here: bash benchmarks/warp_parts.sh install first"; return 1
+}
 
 # XLA's compile-time lever left in jax 0.11's XLA: no autotuning (issue 24; its
 # --xla_gpu_enable_llvm_module_compilation_parallelism is an unknown flag there, fatal at start:
@@ -300,8 +310,7 @@ job() {  # NAME SECONDS
       budget "$secs" python3 benchmarks/env_throughput.py "$@" --time-budget $((secs * 8 / 10)) \
         --out-dir "$stage/env_rate" ;;
     warp_rate)
-      python3 -c "import warp" || {
-        echo "warp_rate: no warp-lang here: bash benchmarks/warp_parts.sh install first"; return; }
+      need_warp "$name" || return 0
       local specs=() e
       for e in HalfCheetah-NonExploitable Hopper; do  # (Ant, Humanoid: observations need a forward pass)
         specs+=("$e" "$e:physics=warp"); done
@@ -313,24 +322,19 @@ job() {  # NAME SECONDS
       budget $((secs * 43 / 100)) "${rate_cmd[@]}" --variant mjx \
         --variant warp:env_kwargs.physics=warp
       if python3 -c "import gymnasium.envs.mujoco" 2>/dev/null; then
-        JAX_PLATFORMS=$test_platform budget $((secs * 25 / 100)) python3 -m pytest -q -p no:cacheprovider \
-          tests/test_locomotion.py -k "warp" -s --tb=short 2>&1 | grep -v "^Module " | tail -40
+        locomotion_tests $((secs * 25 / 100)) warp
       else echo "warp_rate: no gymnasium here: the fidelity tests on warp need it (fetch-wheels.sh extras)"; fi ;;
     warp_check)
-      python3 -c "import warp" || {
-        echo "warp_check: no warp-lang here: bash benchmarks/warp_parts.sh install first"; return; }
+      need_warp "$name" || return 0
       local tests
       for tests in "35:warp" "20:test_env and (Humanoid-NonExploitable or HalfCheetah or Hopper or Walker2d)"; do
-        JAX_PLATFORMS=$test_platform JAX_DEFAULT_MATMUL_PRECISION=highest \
-          budget $((secs * ${tests%%:*} / 100)) python3 -m pytest -q -p no:cacheprovider \
-          tests/test_locomotion.py -s --tb=short -k "${tests#*:}" 2>&1 \
-          | grep -v -E "^Module |limit reached|To disable|settotalmass|^[0-9:]* *$" | tail -60
+        JAX_DEFAULT_MATMUL_PRECISION=highest locomotion_tests $((secs * ${tests%%:*} / 100)) \
+          "${tests#*:}"
       done
       budget $((secs * 45 / 100)) "${rate_cmd[@]}" --variant warp:env_kwargs.physics=warp \
         --variant warp300:env_kwargs.physics=warp,env_kwargs.warp_max_envs=300 ;;
     warp_humanoid)  # the headline's env on each physics: Humanoid VDI's 3-seed rate
-      python3 -c "import warp" || {
-        echo "warp_humanoid: no warp-lang here: bash benchmarks/warp_parts.sh install first"; return; }
+      need_warp "$name" || return 0
       set_rate_cmd humanoid
       budget "$secs" "${rate_cmd[@]}" --variant mjx --variant warp:env_kwargs.physics=warp ;;
   esac
