@@ -293,10 +293,13 @@ def main(argv=None):
     meta = dict(device=dev.device_kind, platform=dev.platform, jax=jax.__version__,
                 mujoco=mujoco.__version__, brax=brax_version, envs=names,
                 python=platform.python_version(),
+                # JAX_DEFAULT_MATMUL_PRECISION (None: JAX's default, TF32 on an H100's float32)
+                matmul_precision=jax.config.jax_default_matmul_precision,
                 settings=settings, steps=args.steps, date=time.strftime("%Y-%m-%d %H:%M:%S"),
                 command=" ".join([os.path.basename(sys.argv[0])] + (argv or sys.argv[1:])))
     print(f"device: {dev.device_kind} ({dev.platform}), jax {jax.__version__}, "
-          f"mujoco {mujoco.__version__}, settings {settings or 'defaults'}", flush=True)
+          f"mujoco {mujoco.__version__}, settings {settings or 'defaults'}, matmul precision "
+          f"{meta['matmul_precision'] or 'default'}", flush=True)
 
     def write(results):
         with open(args.json, "w") as f:
