@@ -62,16 +62,17 @@
 #                 (JAX_PLATFORMS=cuda: the suite's conftest picks the CPU, where Warp needs the
 #                 compiler warp_parts.sh leaves out). Needs warp-lang in /tmp/site first:
 #                 benchmarks/warp_parts.sh (its parts travel over two calls before this)
-#   warp_check    MuJoCo Warp on the GPU after warp_rate (issue 24, item 1), 35/20/45% of the
-#                 budget: the warp tests, then gymnasium's fidelity tests of mjx for the same envs
-#                 (the reference), on the card at matmul precision highest (the trainer's: at JAX's default,
-#                 TF32, warp and mjx rollouts differed by 0.095 where the CPU's tolerance is
-#                 0.01, 2026-12-25); then HalfCheetah VDI's 3-seed rate on warp with contact
-#                 arrays for the program's 300 envs against the default 8192. Needs warp-lang as
-#                 warp_rate does
-#   warp_humanoid  Humanoid VDI's 3-seed rate on mjx and on warp (issues 24, 25: the headline's env
-#                 on warp since its contact cost reads Warp's own cfrc_ext; the mjx rate was 221
-#                 updates/s per seed, its compile 97.6 s, H200); needs warp-lang as warp_rate does
+#   warp_check    MuJoCo Warp on the GPU (issue 24, item 1), at matmul precision highest (the
+#                 trainer's: at JAX's default, TF32, HalfCheetah-NonExploitable's warp and mjx
+#                 rollouts differed by 0.095 against the CPU's 0.01; at highest they passed,
+#                 2026-12-25 07:54), two pytest processes side by side for the whole budget:
+#                 gymnasium's fidelity checks on warp, and the warp-vs-mjx tests then gymnasium's
+#                 checks of mjx (the reference); needs warp-lang as warp_rate does
+#   warp_humanoid  Humanoid VDI's 3-seed rate on mjx (45% of the budget), then on warp (55%), two
+#                 throughput.py runs (issues 24, 25: the headline's env on warp since its contact
+#                 cost reads Warp's own cfrc_ext; the mjx rate was 221 updates/s per seed, its
+#                 compile 97.6 s, H200; both compiled in one run were not done in 440 s,
+#                 2026-12-25 08:02); needs warp-lang as warp_rate does
 #
 # Lessons of the 2026-12-21 call (benchmarks/RESULTS.md, GPU ledger): five processes compiling at
 # once on 16 cores left every one compiling after 330 s, so run one or two jobs per call for what
@@ -81,13 +82,16 @@
 # progress finish and save, so a job whose chunk takes longer needs more (HalfCheetah VDI's chunk
 # of 2,000 train steps takes about 54 s on an H200, then its evaluation and checkpoint)
 #
-# The next session (after 2026-12-25 05:12's: warp 2.2-5.1x MJX's env rate and HalfCheetah VDI at
-# 771 updates/s per seed on an H100, its GPU fidelity not shown; Humanoid-NonExploitable runs on
-# warp since, checked on the CPU): warp first, since the parts must reach each fresh machine
-#   here:    git rev-parse --short HEAD > .commit (.warp_parts/ from `warp_parts.sh split`)
+# The next session (after 2026-12-25 07:53's on an H200: at precision highest the warp-vs-mjx
+# tests passed, VDI HalfCheetah 809 updates/s per seed on warp; the gymnasium checks and Humanoid's
+# rates cut while compiling): warp first, since the parts must reach each fresh machine
+#   here:    git rev-parse --short HEAD > .commit (.warp_parts/ from `warp_parts.sh split`;
+#            .jax-cache/ holds 07:53's compile cache, 15 MB, the warp tests' programs among them)
 #   calls 1, 2 (carry [".warp"], one part each, back to back): bash benchmarks/warp_parts.sh stash
-#   call 3 (carry [".whl", ".commit"]; <the wheel install>; bash benchmarks/warp_parts.sh install
-#            && ...): bash benchmarks/gpu_session.sh $OUT warp_check:540
+#            (a warp-cache.tgz a call brought back goes into .warp/ beside a part, if it fits)
+#   call 3 (carry [".whl", ".commit", ".jax-cache"]; <the wheel install>; bash
+#            benchmarks/warp_parts.sh install && ...): bash benchmarks/gpu_session.sh $OUT
+#            warp_check:540
 #   call 4, the same install line: bash benchmarks/gpu_session.sh $OUT warp_humanoid:480
 #   the rest, if warp passed: KILL_AFTER=120 VDI_CKPT_MINUTES=4 VDI_PHYSICS=warp bash
 #            benchmarks/gpu_session.sh $OUT humanoid_vdi_l2:<what is left less 60>, or the
@@ -167,6 +171,11 @@ export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$ROOT/jax-cache}
 if [ -d .jax-cache ]; then
   mkdir -p "$JAX_COMPILATION_CACHE_DIR" && cp -rn .jax-cache/. "$JAX_COMPILATION_CACHE_DIR/"
 fi
+# MuJoCo Warp's kernel cache: its kernels compile at a warp program's first run (36 modules for
+# Humanoid, whose first rollout took 41.9 s on this project's CPU, 7.8 s from the cache).
+# warp_parts.sh install fills it from a stashed warp-cache.tgz; OUT_DIR/warp-cache.tgz brings it
+# back at the end, as the compile cache
+export WARP_CACHE_PATH=${WARP_CACHE_PATH:-$ROOT/warp-cache}
 command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,driver_version,memory.total \
   --format=csv,noheader > "$stage/card.txt"
 # the commit measured: the device's copy of the tree may carry a stale .git, so .commit (written
@@ -190,11 +199,14 @@ cfg() { echo "experiments/$1.py${SMOKE:+:smoke}"; }
 budget() { timeout -s INT -k "${KILL_AFTER:-30}" "$@"; }  # KILL_AFTER: the SIGKILL's delay
 # the warp jobs' tests run on the card (the suite's conftest would pick the CPU), under SMOKE here
 test_platform=$([ -n "$SMOKE" ] && echo cpu || echo cuda)
-locomotion_tests() {  # SECONDS EXPR: tests/test_locomotion.py -k EXPR there, Warp's repeated
-  # warning lines and gymnasium's settotalmass notes left out of the log
-  JAX_PLATFORMS=$test_platform budget "$1" python3 -m pytest -q -p no:cacheprovider \
+locomotion_tests() {  # SECONDS EXPR: tests/test_locomotion.py -k EXPR there, one line per test
+  # as it ends (-v, streamed: each line stamped, and what a budget's cut leaves); Warp's repeated
+  # warning lines (the contact test's "broadphase overflow" on purpose) and gymnasium's
+  # settotalmass notes left out of the log
+  JAX_PLATFORMS=$test_platform budget "$1" python3 -m pytest -v -p no:cacheprovider \
     tests/test_locomotion.py -s --tb=short -k "$2" 2>&1 \
-    | grep -v -E "^Module |limit reached|To disable|settotalmass|^[0-9:]* *$" | tail -60
+    | grep --line-buffered -v -E \
+      "^Module |limit reached|To disable|settotalmass|broadphase overflow|^[0-9:]* *$"
 }
 need_warp() {  # JOB: status 1, and a line, unless warp-lang imports here
   python3 -c "import warp" 2>/dev/null && return 0
@@ -324,19 +336,26 @@ job() {  # NAME SECONDS
       if python3 -c "import gymnasium.envs.mujoco" 2>/dev/null; then
         locomotion_tests $((secs * 25 / 100)) warp
       else echo "warp_rate: no gymnasium here: the fidelity tests on warp need it (fetch-wheels.sh extras)"; fi ;;
-    warp_check)
+    warp_check)  # two pytest processes side by side for the whole budget (one alone was cut
+      # after about 4 tests in 189 s, 2026-12-25): gymnasium's checks on warp; warp against mjx,
+      # then gymnasium's checks of mjx (the reference); each line prefixed with its group
       need_warp "$name" || return 0
-      local tests
-      for tests in "35:warp" "20:test_env and (Humanoid-NonExploitable or HalfCheetah or Hopper or Walker2d)"; do
-        JAX_DEFAULT_MATMUL_PRECISION=highest locomotion_tests $((secs * ${tests%%:*} / 100)) \
-          "${tests#*:}"
-      done
-      budget $((secs * 45 / 100)) "${rate_cmd[@]}" --variant warp:env_kwargs.physics=warp \
-        --variant warp300:env_kwargs.physics=warp,env_kwargs.warp_max_envs=300 ;;
-    warp_humanoid)  # the headline's env on each physics: Humanoid VDI's 3-seed rate
+      export JAX_DEFAULT_MATMUL_PRECISION=highest
+      local t0=$SECONDS
+      locomotion_tests "$secs" "warp and gymnasium" | sed -u 's/^/[gym] /' &
+      { locomotion_tests "$secs" "warp and not gymnasium"
+        left=$((secs - SECONDS + t0))  # what the group's budget has left
+        [ "$left" -gt 0 ] && locomotion_tests "$left" \
+          "test_env and (Humanoid-NonExploitable or HalfCheetah or Hopper or Walker2d)"
+      } | sed -u 's/^/[mjx] /' &
+      wait ;;
+    warp_humanoid)  # the headline's env on each physics: Humanoid VDI's 3-seed rate, mjx first
+      # (both in one throughput.py, 2026-12-25, were still compiling after 440 s: so two runs,
+      # each row written as it is timed)
       need_warp "$name" || return 0
       set_rate_cmd humanoid
-      budget "$secs" "${rate_cmd[@]}" --variant mjx --variant warp:env_kwargs.physics=warp ;;
+      budget $((secs * 45 / 100)) "${rate_cmd[@]}" --variant mjx
+      budget $((secs * 55 / 100)) "${rate_cmd[@]}" --variant warp:env_kwargs.physics=warp ;;
   esac
 }
 
@@ -359,15 +378,19 @@ echo "end $(date -u +%FT%TZ)" >> "$stage/card.txt"
 command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=utilization.gpu,memory.used \
   --format=csv,noheader >> "$stage/card.txt"
 collect
-# the compile cache for the next session's fresh machine, if it fits one file back (16 MiB):
-# here, rm -rf .jax-cache && mkdir .jax-cache && tar xzf FILES_AT/jax-cache.tgz -C .jax-cache
-if [ -d "$JAX_COMPILATION_CACHE_DIR" ]; then
-  tar czf "$ROOT/jax-cache.tgz" -C "$JAX_COMPILATION_CACHE_DIR" .
-  if [ "$(stat -c %s "$ROOT/jax-cache.tgz")" -le $((15 * 1024 * 1024)) ]; then
-    mv "$ROOT/jax-cache.tgz" "$out/jax-cache.tgz"
+bring_back() {  # NAME DIR: DIR as OUT_DIR/NAME.tgz, if it fits one file back (16 MiB)
+  [ -d "$2" ] || return 0
+  tar czf "$ROOT/$1.tgz" -C "$2" .
+  if [ "$(stat -c %s "$ROOT/$1.tgz")" -le $((15 * 1024 * 1024)) ]; then
+    mv "$ROOT/$1.tgz" "$out/$1.tgz"
   else
-    echo "jax-cache.tgz not brought back: $(du -h "$ROOT/jax-cache.tgz" | cut -f1), over 15 MiB" >&2
+    echo "$1.tgz not brought back: $(du -h "$ROOT/$1.tgz" | cut -f1), over 15 MiB" >&2
   fi
-fi
+}
+# the caches for the next session's fresh machine: here, rm -rf .jax-cache && mkdir .jax-cache
+# && tar xzf FILES_AT/jax-cache.tgz -C .jax-cache (carried); FILES_AT/warp-cache.tgz goes into
+# .warp/ beside a part, for warp_parts.sh stash and install
+bring_back jax-cache "$JAX_COMPILATION_CACHE_DIR"
+bring_back warp-cache "$WARP_CACHE_PATH"
 cat "$stage/card.txt"; du -sh "$out/stage.tgz"
 for spec in "$@"; do echo "== ${spec%%:*}"; tail -n 6 "$stage/${spec%%:*}.log" | cut -c1-300; done

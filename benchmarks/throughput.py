@@ -178,7 +178,11 @@ def main():
     concurrent_compile = args.compile_threads > 1 and len(plan) > 1
     with concurrent.futures.ThreadPoolExecutor(max(args.compile_threads, 1)) as pool:
         futures = [pool.submit(compile_chunk, trainer, args.chunk) for _, trainer in built]
-        programs = [future.result() for future in futures]  # every compile done before timing
+        programs = []
+        for (name, _, seeds, envs), future in zip(plan, futures):  # every compile before timing
+            programs.append(future.result())
+            print(f"compiled {name} ({seeds} seeds, {envs} envs) in {programs[-1][1]:.1f} s",
+                  flush=True)  # what a run cut before its timings still tells
         print(f"{'variant':>16} {'seeds':>5} {'envs':>5} {'upd/step':>8} {'compile s':>9} "
               f"{'env steps/s':>12} {'updates/s':>10} {'upd/s/seed':>10} {'peak MiB':>9}",
               flush=True)

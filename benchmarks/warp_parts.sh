@@ -11,6 +11,9 @@
 #              device call, carry [".warp"] only: bash benchmarks/warp_parts.sh stash
 #   device:  the next call (carry [".whl", ".commit"], the wheel install first):
 #            bash benchmarks/warp_parts.sh install && <the jobs>   # into /tmp/site
+# A session's Warp kernel cache (gpu_session.sh brings it back as warp-cache.tgz) travels as a
+# part does, in .warp/ beside one; install unpacks it into WARP_CACHE_PATH (default
+# /root/warp-cache, gpu_session.sh's), so the next machine's first warp run compiles no kernels.
 # (the calls back to back: the machine and its disk go back 30 s after a call ends)
 set -euo pipefail
 VERSION=1.18.0
@@ -49,6 +52,11 @@ case "${1:-}" in
     cat "$STASH"/part.* | xz -d | tar xf - -C "$SITE"
     PYTHONPATH="$SITE${PYTHONPATH:+:$PYTHONPATH}" python3 -c \
       "import warp; print('warp_parts.sh: warp', warp.__version__, 'in $SITE')"
+    if [ -f "$STASH/warp-cache.tgz" ]; then
+      cache=${WARP_CACHE_PATH:-/root/warp-cache}
+      mkdir -p "$cache" && tar xzf "$STASH/warp-cache.tgz" -C "$cache"
+      echo "warp_parts.sh: Warp's kernel cache in $cache ($(du -sh "$cache" | cut -f1))"
+    fi
     ;;
   *)
     echo "usage: bash benchmarks/warp_parts.sh split|stash|install" >&2

@@ -1,7 +1,8 @@
 """MuJoCo Warp (`physics="warp"`, MJX's `impl="warp"`) against MJX's JAX physics on a vdx
 locomotion env (issue 24, item 1): the env's rollout pattern (vmapped reset, then a scan of
 vmapped `step_with_auto_reset`) on both backends from the same keys and actions. Prints, per
-env, the time of each rollout and the largest observation and reward differences from the JAX
+env, the phases of each rollout (lower, XLA's compile, the first run, where Warp compiles its
+kernels, and a second run) and the largest observation and reward differences from the JAX
 physics, and what the auto-reset's plain leaf-by-leaf select (`envs.core.Env.select`, which the
 warp env overrides) does on Warp's states.
 
@@ -26,8 +27,10 @@ from envs import core
 
 
 def rollout(env, keys, actions):
-    """(observations, rewards), time-major, of a vmapped reset and a scan of vmapped
-    `step_with_auto_reset`."""
+    """((observations, rewards), time-major, of a vmapped reset and a scan of vmapped
+    `step_with_auto_reset`; the seconds of its phases, "lower", "compile" (XLA's), "first run"
+    and "second run"). On warp the first run includes compiling Warp's kernels (cached in
+    WARP_CACHE_PATH or Warp's default directory, so a later process loads them)."""
     def run(keys, actions):
         state = jax.vmap(env.reset)(keys)
 
@@ -35,9 +38,21 @@ def rollout(env, keys, actions):
             state = jax.vmap(lambda s, a: core.step_with_auto_reset(env, s, a))(state, action)
             return state, (state.obs, state.reward)
         return jax.lax.scan(body, state, actions)[1]
-    out = jax.jit(run)(keys, actions)
-    jax.block_until_ready(out)
-    return out
+    seconds, start = {}, time.perf_counter()
+
+    def phase(label, value):
+        nonlocal start
+        jax.block_until_ready(value)
+        seconds[label], start = time.perf_counter() - start, time.perf_counter()
+        return value
+    compiled = phase("compile", phase("lower", jax.jit(run).lower(keys, actions)).compile())
+    out = phase("first run", compiled(keys, actions))
+    phase("second run", compiled(keys, actions))
+    return out, seconds
+
+
+def phases(seconds) -> str:
+    return ", ".join(f"{label} {s:.1f} s" for label, s in seconds.items())
 
 
 def probe(name: str, num_envs: int, steps: int, episode_length: int) -> None:
@@ -45,22 +60,19 @@ def probe(name: str, num_envs: int, steps: int, episode_length: int) -> None:
     keys = jax.random.split(jax.random.key(0), num_envs)
     actions = jax.random.uniform(jax.random.key(1), (steps, num_envs, reference.action_size),
                                  minval=-1.0, maxval=1.0)
-    t0 = time.time()
-    obs, rew = rollout(reference, keys, actions)
-    print(f"{name}: physics mjx: {steps} steps x {num_envs} envs in {time.time() - t0:.1f} s "
-          f"(compile included)")
+    (obs, rew), seconds = rollout(reference, keys, actions)
+    print(f"{name}: physics mjx: {steps} steps x {num_envs} envs: {phases(seconds)}")
     for label in ("", ", the plain select"):
         env = envs.make(name, episode_length=episode_length, physics="warp")
         if label:  # the base class's leaf-by-leaf select instead of the env's
             env.select = functools.partial(core.Env.select, env)
-        t0 = time.time()
         try:
-            w_obs, w_rew = rollout(env, keys, actions)
+            (w_obs, w_rew), seconds = rollout(env, keys, actions)
         except Exception as e:  # noqa: BLE001 - the probe reports what fails
             print(f"{name}: physics warp{label}: {type(e).__name__}: "
                   f"{' '.join(str(e).split())[:160]}")
             continue
-        print(f"{name}: physics warp{label}: ran in {time.time() - t0:.1f} s; max |d obs| "
+        print(f"{name}: physics warp{label}: {phases(seconds)}; max |d obs| "
               f"{float(np.max(np.abs(w_obs - obs))):.2e}, max |d reward| "
               f"{float(np.max(np.abs(w_rew - rew))):.2e}")
 
