@@ -450,9 +450,10 @@ def test_c_physics_refuses_what_it_cannot_compute():
 
 # ------------------------------------------------------------------ physics="warp" (MuJoCo Warp)
 def test_warp_physics_is_refused_in_one_line_without_warp_lang(monkeypatch):
-    """physics="warp" without the warp-lang package, with an observation that needs a forward
-    pass, and with a `warp_max_envs` that is no whole number >= 1, are one-line errors naming
-    the setting and what is accepted, before any model is put on a device."""
+    """physics="warp" without the warp-lang package (with any observation: Warp's forward pass
+    gives Humanoid's cinert, cvel, qfrc_actuator and cfrc_ext), and with a `warp_max_envs` that
+    is no whole number >= 1, are one-line errors naming the setting and what is accepted,
+    before any model is put on a device."""
     from mujoco.mjx import warp as mjx_warp
     monkeypatch.setattr(mjx_warp, "WARP_INSTALLED", False)
     with pytest.raises(ValueError, match="physics='warp' needs the warp-lang package \\(pip "
@@ -460,7 +461,7 @@ def test_warp_physics_is_refused_in_one_line_without_warp_lang(monkeypatch):
                        "'mujoco'") as e:
         envs.make("HalfCheetah", physics="warp")
     assert "\n" not in str(e.value)
-    with pytest.raises(ValueError, match="physics='warp'.*include_\\*_in_observation"):
+    with pytest.raises(ValueError, match="physics='warp' needs the warp-lang package"):
         envs.make("Humanoid", physics="warp")
     for bad in (0, 1.5):  # the size of Warp's contact arrays, in envs
         with pytest.raises(ValueError, match=f"warp_max_envs={bad}; accepted: a whole number >= 1"):
@@ -545,10 +546,31 @@ def test_warp_contact_cost_is_warps_own_cfrc_ext():
 
 
 @pytest.mark.parametrize("name", ["Humanoid-NonExploitable", "HalfCheetah",
-                                  "HalfCheetah-NonExploitable", "Hopper", "Walker2d"])
+                                  "HalfCheetah-NonExploitable", "Hopper", "Walker2d", "Humanoid",
+                                  "Ant"])
 def test_warp_physics_matches_gymnasium(name):
     """The gymnasium fidelity check of `test_env` (rewards per step and termination against C
-    MuJoCo's gymnasium env, observations from the same states) on physics="warp"; for
-    Humanoid-NonExploitable its contact cost reads Warp's own cfrc_ext."""
+    MuJoCo's gymnasium env, observations from the same states) on physics="warp". The Humanoids'
+    and Ant's contact cost reads Warp's own cfrc_ext; gymnasium's Humanoid and Ant observations
+    (cinert, cvel, qfrc_actuator, cfrc_ext) come from Warp's forward pass, which ends with its
+    rne_postconstraint. Measured on a CPU (2026-12-25, mujoco-mjx 3.17.0, warp-lang 1.18.0):
+    Humanoid terminates at gymnasium's step 24, max |dr| 1.03e-4; Ant departs as MJX does, within
+    its looser bound (termination 46 against gymnasium's 35 and MJX's 67, mean |dr| 0.607)."""
     pytest.importorskip("warp")
     _check_fidelity(name, "warp")
+
+
+def test_ant_departs_from_gymnasium_on_warp_as_on_mjx():
+    """Ant's open defect (docs/design.md, "Locomotion envs") is not in MJX's JAX code: MuJoCo
+    Warp, whose contact code is its own, departs from gymnasium's rewards at the first foot
+    contact exactly as MJX does, and the two stay together. Measured on a CPU (2026-12-25,
+    mujoco-mjx 3.17.0, warp-lang 1.18.0): |dr| 1.7e-8, 8.1e-4, 0.033, 0.20 over steps 1-4 on
+    both, warp within 8.6e-6 of MJX over the first 10 steps."""
+    pytest.importorskip("warp")
+    _, _, _, ref_r, _ = reference("Ant")
+    mjx_r, warp_r = (rollout("Ant", physics)[3]["reward"][:10, 0] for physics in ("mjx", "warp"))
+    departure = np.abs(warp_r - ref_r[:10])
+    print("Ant |dr| against gymnasium, steps 1-10:", " ".join(f"{e:.1e}" for e in departure),
+          f"; warp off mjx by {np.abs(warp_r - mjx_r).max():.1e}")
+    assert departure[:2].max() < 1e-2 and departure[2:].max() > 1e-2
+    np.testing.assert_allclose(warp_r, mjx_r, atol=1e-4)

@@ -50,8 +50,8 @@ come from a vmapped `reset` (Warp's arrays of contacts are not per env, so state
 and then stacked are refused), and the auto-reset takes the backend's internal arrays from the
 stepped state (`select`). Its contact arrays, one set for all envs of a call, are sized for
 `warp_max_envs` envs. Ant's and Humanoid's contact cost reads Warp's own `cfrc_ext` (its step
-runs rne_postconstraint; MJX's `rne_postconstraint` is JAX-only). Observations needing a forward
-pass are not offered on it.
+runs rne_postconstraint; MJX's `rne_postconstraint` is JAX-only), and observations that need a
+forward pass (gymnasium's Humanoid and Ant) come from Warp's forward, which ends with it too.
 
 Extra hooks: `physics(state) -> (qpos, qvel)`, `observe(qpos, qvel, previous_action) -> obs`,
 `nq`, `nv`, `metrics(state) -> dict` (the reward terms of the last step; they live in
@@ -110,9 +110,9 @@ def _require_warp() -> None:
 
 def _warp_model(mj_model: mujoco.MjModel, contact_forces: bool) -> mjx.Model:
     """MJX's Model on MuJoCo Warp (`mjx.put_model(impl="warp")`). With `contact_forces` Warp's
-    step ends with its own rne_postconstraint, so `Data._impl.cfrc_ext` holds what the C path's
-    `mj_rnePostConstraint` after `mj_step` gives (Ant's and Humanoid's contact cost; MJX's
-    `rne_postconstraint` runs on its JAX physics only). Warp's lines for reaching the solver's
+    step and forward end with its own rne_postconstraint, so `Data._impl.cfrc_ext` holds what the
+    C path's `mj_rnePostConstraint` after `mj_step` (or `mj_forward`) gives (Ant's and Humanoid's
+    contact cost and observation; MJX's `rne_postconstraint` runs on its JAX physics only). Warp's lines for reaching the solver's
     and the line search's iteration caps are off: the presets cap them (`default_solver`), and
     MJX's JAX physics meets the same caps without a word (1,148 and 927 such lines in one 9-minute
     GPU call, 2026-12-25); its overflow lines stay on."""
@@ -214,7 +214,7 @@ class LocomotionEnv(Env):
             raise ValueError(f"solver_iterations={self.solver_iterations} and ls_iterations="
                              f"{self.ls_iterations} must be >= 1")
         self._check_settings()
-        if physics in ("mujoco", "warp") and self.needs_forward:
+        if physics == "mujoco" and self.needs_forward:
             raise ValueError(f"physics={physics!r}: {type(self).__name__}'s observation with these "
                              "settings needs a forward pass (cinert, cvel, qfrc_actuator or "
                              "cfrc_ext); accepted: physics='mjx', or every "
@@ -238,7 +238,8 @@ class LocomotionEnv(Env):
         self.mj_model = mj_model
         if physics == "warp":  # (Warp's make_data takes the MjModel; its default naconmax is
             # its per-env default for one env)
-            self.mjx_model = _warp_model(mj_model, self.reward_reads_contact_forces)
+            self.mjx_model = _warp_model(mj_model, self.reward_reads_contact_forces
+                                         or self.needs_forward)
             per_env = mjx.make_data(mj_model, impl="warp")._impl.naconmax
             self._data0 = mjx.make_data(mj_model, impl="warp",
                                         naconmax=per_env * self.warp_max_envs)
@@ -317,6 +318,8 @@ class LocomotionEnv(Env):
     def _forwarded(self, qpos, qvel, ctrl) -> mjx.Data:
         d = self._data0.replace(qpos=_f32(qpos), qvel=_f32(qvel), ctrl=_f32(ctrl))
         d = mjx.forward(self.mjx_model, d)
+        if self.physics_backend == "warp":  # Warp's forward ends with its own rne_postconstraint
+            return d  # (`_warp_model`)
         return mjx.rne_postconstraint(self.mjx_model, d)
 
     def _kinematics(self, qpos, qvel) -> mjx.Data:
