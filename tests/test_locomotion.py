@@ -555,7 +555,8 @@ def test_warp_physics_matches_gymnasium(name):
     (cinert, cvel, qfrc_actuator, cfrc_ext) come from Warp's forward pass, which ends with its
     rne_postconstraint. Measured on a CPU (2026-12-25, mujoco-mjx 3.17.0, warp-lang 1.18.0):
     Humanoid terminates at gymnasium's step 24, max |dr| 1.03e-4; Ant departs as MJX does, within
-    its looser bound (termination 46 against gymnasium's 35 and MJX's 67, mean |dr| 0.607)."""
+    its looser bound (termination 46 against gymnasium's 35, mean |dr| 0.607; MJX on the same
+    versions: no termination within the 100 steps, mean 0.794)."""
     pytest.importorskip("warp")
     _check_fidelity(name, "warp")
 

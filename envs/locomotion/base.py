@@ -111,11 +111,12 @@ def _require_warp() -> None:
 def _warp_model(mj_model: mujoco.MjModel, contact_forces: bool) -> mjx.Model:
     """MJX's Model on MuJoCo Warp (`mjx.put_model(impl="warp")`). With `contact_forces` Warp's
     step and forward end with its own rne_postconstraint, so `Data._impl.cfrc_ext` holds what the
-    C path's `mj_rnePostConstraint` after `mj_step` (or `mj_forward`) gives (Ant's and Humanoid's
-    contact cost and observation; MJX's `rne_postconstraint` runs on its JAX physics only). Warp's lines for reaching the solver's
-    and the line search's iteration caps are off: the presets cap them (`default_solver`), and
-    MJX's JAX physics meets the same caps without a word (1,148 and 927 such lines in one 9-minute
-    GPU call, 2026-12-25); its overflow lines stay on."""
+    C path's `mj_rnePostConstraint` after `mj_step` (or `mj_forward`) gives (Ant's and
+    Humanoid's contact cost and observation; MJX's `rne_postconstraint` runs on its JAX physics
+    only). Warp's lines for reaching the solver's and the line search's iteration caps are off:
+    the presets cap them (`default_solver`), and MJX's JAX physics meets the same caps without a
+    word (1,148 and 927 such lines in one 9-minute GPU call, 2026-12-25); its overflow lines stay
+    on."""
     from mujoco.mjx.third_party import mujoco_warp as mjw  # (warp-lang only: `_require_warp`)
     model = mjx.put_model(mj_model, impl="warp")
     caps = int(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
