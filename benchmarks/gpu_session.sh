@@ -27,8 +27,8 @@
 #                 saturates without the penalty too"); VDI_CKPT_MINUTES as halfcheetah_vdi's
 #   halfcheetah_vdi  the HalfCheetah VDI preset (vdi.actor_preactivation_l2 1e-3, margin 3 from update
 #                 250k), 3 seeds (issue 25);
-#                 VDI_PHYSICS (the env's physics for every vdx.run VDI job, default the presets'
-#                 mjx; warp needs warp-lang as warp_rate does);
+#                 VDI_PHYSICS (the env's physics for every vdx.run VDI job but the two grids,
+#                 `vdi_run`; default the presets' mjx; warp needs warp-lang as warp_rate does);
 #                 VDI_CKPT_MINUTES (default 1.5): its 1.5M-transition buffers make each checkpoint
 #                 large, and a SIGINT saves at the chunk's end anyway (given KILL_AFTER for it),
 #                 so a chain of calls on one warm machine needs few within a call
@@ -226,6 +226,9 @@ set_rate_cmd() {
   else rate_cmd+=(--envs 100 --set updates_per_train_step=10 --chunk 200 --repeats 2); fi
 }
 set_rate_cmd halfcheetah
+vdi_run() {  # SECONDS ARGS: `python3 -m vdx.run ARGS` within SECONDS, on VDI_PHYSICS if set
+  budget "$1" python3 -m vdx.run "${@:2}" ${VDI_PHYSICS:+--config.env_kwargs.physics="$VDI_PHYSICS"}
+}
 
 job() {  # NAME SECONDS
   local name=$1 secs=$2 grid
@@ -243,20 +246,17 @@ job() {  # NAME SECONDS
         STEPS=${COLLAPSE_STEPS:-${SMOKE:+20}} CKPT_MINUTES=${COLLAPSE_CKPT_MINUTES:-1.5} \
         bash benchmarks/fetch_push_collapse.sh "$stage/collapse" "$secs" "${variants[@]}" ;;
     humanoid_vdi)
-      budget "$secs" python3 -m vdx.run --config "$(cfg humanoid_vdi)" --workdir "$ROOT/humanoid_vdi" \
-        --config.num_seeds=3 --config.checkpoint_minutes=1.5 \
-        ${VDI_PHYSICS:+--config.env_kwargs.physics="$VDI_PHYSICS"} ;;
+      vdi_run "$secs" --config "$(cfg humanoid_vdi)" --workdir "$ROOT/humanoid_vdi" \
+        --config.num_seeds=3 --config.checkpoint_minutes=1.5 ;;
     humanoid_vdi_l2)  # chunks (= evaluations) of 1,000 train steps, not 2,000: a SIGINT waits
       # for the chunk in progress, and 2,000 took 115 s at 3 seeds (H200)
-      budget "$secs" python3 -m vdx.run --config "$(cfg humanoid_vdi)" --workdir "$ROOT/$name" \
+      vdi_run "$secs" --config "$(cfg humanoid_vdi)" --workdir "$ROOT/$name" \
         --config.num_seeds=6 --config.sweep.actor_preactivation_l2='[0,0,0,1e-3,1e-3,1e-3]' \
         --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" \
-        --config.eval_every="$([ -n "$SMOKE" ] && echo 100 || echo 1000)" \
-        ${VDI_PHYSICS:+--config.env_kwargs.physics="$VDI_PHYSICS"} ;;
+        --config.eval_every="$([ -n "$SMOKE" ] && echo 100 || echo 1000)" ;;
     halfcheetah_vdi)
-      budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" --workdir "$ROOT/halfcheetah_vdi" \
-        --config.num_seeds=3 --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" \
-        ${VDI_PHYSICS:+--config.env_kwargs.physics="$VDI_PHYSICS"} ;;
+      vdi_run "$secs" --config "$(cfg halfcheetah_vdi)" --workdir "$ROOT/halfcheetah_vdi" \
+        --config.num_seeds=3 --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" ;;
     vdi_grid_a|vdi_grid_b)
       [ "$name" = vdi_grid_a ] && grid='[0,0,0,1e-3,1e-3,1e-3,1e-2,1e-2,1e-2]' ||
         grid='[3e-3,3e-3,3e-3,3e-2,3e-2,3e-2,1e-1,1e-1,1e-1]'
@@ -265,11 +265,10 @@ job() {  # NAME SECONDS
         --config.sweep.actor_preactivation_l2="$grid" --config.checkpoint_minutes=1.5 ;;
     vdi_margin)  # 6 seeds, the margin swept over VDI_MARGIN_SWEEP from VDI_MARGIN_FROM on,
       # all l2 1e-3
-      budget "$secs" python3 -m vdx.run --config "$(cfg halfcheetah_vdi)" --workdir "$ROOT/$name" \
+      vdi_run "$secs" --config "$(cfg halfcheetah_vdi)" --workdir "$ROOT/$name" \
         --config.num_seeds=6 --config.sweep.actor_preactivation_margin="${VDI_MARGIN_SWEEP:-[3,3,3,5,5,5]}" \
         --config.vdi.actor_preactivation_margin_from="${VDI_MARGIN_FROM:-$([ -n "$SMOKE" ] && echo 50 || echo 250000)}" \
-        --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" \
-        ${VDI_PHYSICS:+--config.env_kwargs.physics="$VDI_PHYSICS"} ;;
+        --config.checkpoint_minutes="${VDI_CKPT_MINUTES:-1.5}" ;;
     vdi_rate)  # twice, one after the other, half the budget each, no persistent cache
       # (compile_s is a cold compile): no autotuning, then XLA's defaults. (Command buffers for
       # WHILE and CONDITIONAL bought nothing: 547 against 544 updates/s per seed, RESULTS.md)
@@ -324,7 +323,7 @@ job() {  # NAME SECONDS
     warp_rate)
       need_warp "$name" || return 0
       local specs=() e
-      for e in HalfCheetah-NonExploitable Hopper; do  # (Ant, Humanoid: observations need a forward pass)
+      for e in HalfCheetah-NonExploitable Hopper; do  # (Ant and Humanoid not timed here)
         specs+=("$e" "$e:physics=warp"); done
       if [ -n "$SMOKE" ]; then set -- --envs HalfCheetah HalfCheetah:physics=warp --batches 4 \
         --steps 2 --no-latency

@@ -318,10 +318,16 @@ class LocomotionEnv(Env):
     # ------------------------------------------------------------------------- observation
     def _forwarded(self, qpos, qvel, ctrl) -> mjx.Data:
         d = self._data0.replace(qpos=_f32(qpos), qvel=_f32(qvel), ctrl=_f32(ctrl))
-        d = mjx.forward(self.mjx_model, d)
-        if self.physics_backend == "warp":  # Warp's forward ends with its own rne_postconstraint
-            return d  # (`_warp_model`)
-        return mjx.rne_postconstraint(self.mjx_model, d)
+        return self._with_cfrc_ext(mjx.forward(self.mjx_model, d))
+
+    def _with_cfrc_ext(self, data: mjx.Data) -> mjx.Data:
+        """`data` with `cfrc_ext` (gymnasium's `mj_rnePostConstraint`) for its state: MJX's
+        `rne_postconstraint` on the JAX physics; as it is on "mujoco" (the host computed it,
+        `_mujoco_step`) and on "warp" (Warp's step and forward end with their own,
+        `_warp_model`)."""
+        if self.physics_backend in ("mujoco", "warp"):
+            return data
+        return mjx.rne_postconstraint(self.mjx_model, data)
 
     def _kinematics(self, qpos, qvel) -> mjx.Data:
         """A Data at (qpos, qvel) with only the position kinematics evaluated (`mjx.kinematics`:
@@ -423,10 +429,8 @@ class LocomotionEnv(Env):
     # ------------------------------------------------------------- physics="mujoco" (C, host)
     def _stale_cfrc_ext(self, data: mjx.Data) -> jax.Array:
         """gymnasium's `cfrc_ext` for the contact cost: `mj_rnePostConstraint` on the Data the
-        last `mj_step` left (the C path computes it on the host, `_mujoco_step`)."""
-        if self.physics_backend in ("mujoco", "warp"):  # (warp: Warp's step computed it)
-            return _field(data, "cfrc_ext")
-        return _field(mjx.rne_postconstraint(self.mjx_model, data), "cfrc_ext")
+        last `mj_step` left."""
+        return _field(self._with_cfrc_ext(data), "cfrc_ext")
 
     def _host_step(self, qpos, qvel, warmstart, ctrl):
         """`frame_skip` mj_step calls and mj_rnePostConstraint per env, on batched numpy
