@@ -68,6 +68,9 @@
 #                 2026-12-25 07:54), two pytest processes side by side for the whole budget:
 #                 gymnasium's fidelity checks on warp, and the warp-vs-mjx tests then gymnasium's
 #                 checks of mjx (the reference); needs warp-lang as warp_rate does
+#   warp_gym      the [gym] group of warp_check alone (gymnasium's fidelity checks on warp, the
+#                 headline's Humanoid-NonExploitable first), to run beside a warp training run
+#                 whose physics it checks
 #   warp_humanoid  Humanoid VDI's 3-seed rate on mjx (45% of the budget), then on warp (55%), two
 #                 throughput.py runs (issues 24, 25: the headline's env on warp since its contact
 #                 cost reads Warp's own cfrc_ext; the mjx rate was 221 updates/s per seed, its
@@ -150,7 +153,7 @@
 set -u
 out=${1:?OUT_DIR}; shift
 [ $# -gt 0 ] || { echo "usage: gpu_session.sh OUT_DIR JOB:SECONDS [...]" >&2; exit 2; }
-JOBS=" humanoid_ppo humanoid_vdi humanoid_vdi_l2 halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_margin vdi_rate vdi_ls vdi_profile imitation_profile vdi_chunk env_rate warp_rate warp_check warp_humanoid "
+JOBS=" humanoid_ppo humanoid_vdi humanoid_vdi_l2 halfcheetah_vdi collapse vdi_grid_a vdi_grid_b vdi_margin vdi_rate vdi_ls vdi_profile imitation_profile vdi_chunk env_rate warp_rate warp_check warp_gym warp_humanoid "
 for spec in "$@"; do  # every job checked before any starts
   name=${spec%%:*}; secs=${spec#*:}
   [[ $JOBS == *" $name "* ]] || {
@@ -348,6 +351,9 @@ job() {  # NAME SECONDS
           "test_env and (Humanoid-NonExploitable or HalfCheetah or Hopper or Walker2d)"
       } | sed -u 's/^/[mjx] /' &
       wait ;;
+    warp_gym)  # warp_check's [gym] group alone
+      need_warp "$name" || return 0
+      JAX_DEFAULT_MATMUL_PRECISION=highest locomotion_tests "$secs" "warp and gymnasium" ;;
     warp_humanoid)  # the headline's env on each physics: Humanoid VDI's 3-seed rate, mjx first
       # (both in one throughput.py, 2026-12-25, were still compiling after 440 s: so two runs,
       # each row written as it is timed)
