@@ -22,14 +22,20 @@ import subprocess
 import sys
 import textwrap
 
+import dataclasses
+import types
+
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import FAST_COMPILE, REPO, cli_env, tiny_config
+from jax.interpreters import batching
 
 from vdx import checkpoint as ckpt_lib
-from vdx import cli, train
+from vdx import cli, sharding, train
 from vdx import logging as log_lib
+from vdx.config import ConfigError
 
 # Runs in a subprocess with 6 CPU devices: the CLI runs of a 6-seed sweep on 4, 3 and 1 devices,
 # the resumes of the 4-device run's step-25 checkpoint on 1 and 2 devices, and at the trainer
@@ -221,3 +227,82 @@ def test_two_process_shard_sweep_matches_single_process(tmp_path):
             } == {"ocdbt.process_0", "ocdbt.process_1"}
     assert ckpt_lib.tree_equal(_final_state(tmp_path / "two", str(config_file), 50),
                                _final_state(tmp_path / "one", str(config_file), 50))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass
+class _Contacts:
+    """MuJoCo Warp's Data in small (`mujoco.mjx.warp.types.DataWarp`): a registered vmappable
+    whose `shared` fields (its `DATA_NON_VMAP`: the contact buffer of every env a call steps)
+    vmap passes through unstacked, while `per_env` is stacked as usual."""
+    per_env: jax.Array
+    shared: jax.Array
+    shared_empty: jax.Array
+
+
+batching.register_vmappable(
+    _Contacts, int, int,
+    lambda cont, _, c, axis: _Contacts(cont(c.per_env, axis), c.shared, c.shared_empty),
+    lambda cont, size, c, axis: _Contacts(cont(size, c.per_env, axis), c.shared, c.shared_empty),
+    None)
+
+
+def test_state_arrays_all_envs_share_keep_their_shape_through_a_checkpoint(tmp_path):
+    """physics="warp": a train state's MuJoCo Warp contact arrays (393,216 x ... for
+    warp_max_envs 8192; some of size 0) have no seed axis. The restore target gave every leaf
+    one, so a warp run's checkpoint did not fit its own code (H200, 2026-12-25 11:08: "only this
+    code has env_state/data/physics/_impl/cdof_tri_col, ..."). Now `abstract_state` keeps
+    their shapes, the state round-trips, and more than one device is refused in one line."""
+    config_file = tmp_path / "tiny.py"
+    config_file.write_text(tiny_config(seeds=3, steps=50))
+    base = train.make_train(cli.load_config_file(str(config_file)))
+
+    def init(key, hparams):  # the tiny trainer's state with a Warp-like env part beside it
+        contacts = _Contacts(jnp.ones(4), jnp.arange(15.0).reshape(5, 3),
+                             jnp.zeros((0, 2), jnp.int32))
+        state = base.init(key, hparams)
+        return state.replace(env_state=(state.env_state, contacts))
+    trainer = types.SimpleNamespace(config=base.config, init=init)
+    layout = sharding.select(base.config)
+    stacked = train.seed_stacked(trainer)
+    assert stacked.env_state[1] == _Contacts(True, False, False)
+    assert all(jax.tree.leaves(stacked.replace(env_state=stacked.env_state[0])))
+    contacts = sharding.abstract_state(trainer, layout).env_state[1]
+    assert contacts.per_env.shape == (3, 4) and contacts.shared.shape == (5, 3)
+    assert contacts.shared_empty.shape == (0, 2)
+    abstract = sharding.abstract_state(trainer, layout)
+
+    state = train.init_seeds(trainer)
+    checkpoints = ckpt_lib.Checkpointer(str(tmp_path / "checkpoints"))
+    checkpoints.save(7, state, config=base.config, wall_seconds=1.0, metrics_lines=0)
+    checkpoints.wait()
+    restored, _ = checkpoints.restore_latest(abstract, base.config, sharding=layout.sharding)
+    assert ckpt_lib.tree_equal(jax.device_get(restored), jax.device_get(state))
+
+    two_devices = types.SimpleNamespace(num_devices=2, padded=4, sharding=layout.sharding)
+    with pytest.raises(ConfigError, match=r"devices=.*shared? .*accepted: devices=1"):
+        sharding.abstract_state(types.SimpleNamespace(config=base.config, init=init), two_devices)
+
+
+def test_warp_train_state_restores_from_its_checkpoint(tmp_path):
+    """The same on MuJoCo Warp itself (warp-lang only): the tiny config's TD3 on Hopper with
+    physics="warp" (its state holds 22 contact arrays without the seed axis) restores from its
+    checkpoint into `abstract_state`, equal leaf for leaf."""
+    pytest.importorskip("warp")
+    config_file = tmp_path / "tiny_warp.py"
+    config_file.write_text(tiny_config(seeds=2, steps=50).replace(
+        'c.env_name = "CliffWalk"',
+        'c.env_name = "Hopper"\n    c.env_kwargs.physics = "warp"\n    c.env_kwargs.warp_max_envs = 4\n'
+        '    c.env_kwargs.episode_length = 50'))
+    config = cli.load_config_file(str(config_file))
+    trainer = train.make_train(config)
+    layout = sharding.select(config)
+    state = sharding.init_seeds(trainer, layout)
+    stacked = jax.tree.leaves(train.seed_stacked(trainer))
+    assert not all(stacked) and any(stacked)
+    checkpoints = ckpt_lib.Checkpointer(str(tmp_path / "checkpoints"))
+    checkpoints.save(3, state, config=config, wall_seconds=1.0, metrics_lines=0)
+    checkpoints.wait()
+    restored, _ = checkpoints.restore_latest(sharding.abstract_state(trainer, layout), config,
+                                             sharding=layout.sharding)
+    assert ckpt_lib.tree_equal(jax.device_get(restored), jax.device_get(state))

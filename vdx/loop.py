@@ -379,7 +379,10 @@ def _build_learner(config, layout, guard, out):
     with (phase(guard, out, what) if what else guard.native("building the learner")):
         trainer = train.make_train(config, env)  # the demonstrations are checked first
     with guard.native("tracing the train state's shapes"):
-        abstract = sharding.abstract_state(trainer, layout)
+        try:
+            abstract = sharding.abstract_state(trainer, layout)
+        except config_lib.ConfigError as e:  # e.g. MuJoCo Warp's state on several devices
+            raise checks.RunError(str(e)) from None
     device = next(d for d in layout.mesh.devices.flat if d.process_index == jax.process_index())
     memory_line = checks.check_memory(abstract, config, device, layout,
                                       reads_replay=trainer.learner.reads_replay)

@@ -175,10 +175,22 @@ def init_seeds(trainer, layout: Layout):
 
 def abstract_state(trainer, layout: Layout):
     """`jax.eval_shape` of `init_seeds(trainer, layout)`: (padded, ...) leaves with the seed
-    sharding (what a checkpoint is restored into)."""
+    sharding (what a checkpoint is restored into); a leaf without the seed axis (an array every
+    env shares, `train.seed_stacked`: MuJoCo Warp's contacts) keeps its shape. ConfigError (one
+    line) where such a state is to be split over more than one device."""
     shapes = jax.eval_shape(lambda: train.init_seeds(trainer))
-    return jax.tree.map(lambda x: jax.ShapeDtypeStruct((layout.padded, *x.shape[1:]), x.dtype,
-                                                       sharding=layout.sharding), shapes)
+    stacked = train.seed_stacked(trainer)
+    shared = [jax.tree_util.keystr(path) for path, s in
+              jax.tree_util.tree_flatten_with_path(stacked)[0] if not s]
+    if shared and layout.num_devices > 1:
+        raise ConfigError(
+            f"devices={trainer.config.devices!r} ({layout.num_devices} devices): this env's "
+            f"state has arrays that all its envs share, which are not split by seed "
+            f"({shared[0]} and {len(shared) - 1} more: MuJoCo Warp's contacts, "
+            f"env_kwargs.physics='warp'); accepted: devices=1, or physics='mjx'")
+    return jax.tree.map(
+        lambda x, s: jax.ShapeDtypeStruct((layout.padded, *x.shape[1:]) if s else x.shape,
+                                          x.dtype, sharding=layout.sharding), shapes, stacked)
 
 
 def gather(tree, layout: Layout):

@@ -147,6 +147,20 @@ def init_seeds(trainer: "Trainer") -> TrainState:
     return jax.jit(jax.vmap(trainer.init))(seed_keys(c), stacked_hparams(c))
 
 
+def seed_stacked(trainer: "Trainer") -> TrainState:
+    """Per leaf of `init_seeds`'s TrainState, whether it carries the leading seed axis: False
+    for an array that every env of the batch shares, which vmap leaves unstacked (MuJoCo Warp's
+    contact buffer, physics="warp": `mujoco.mjx.warp.types.DATA_NON_VMAP`, one array for all
+    the envs a call steps, of a size fixed by the env's `warp_max_envs`). Read off two traces
+    of `Trainer.init` vmapped over 1 and 2 seeds (nothing is computed)."""
+    args = (seed_keys(trainer.config), stacked_hparams(trainer.config))
+
+    def shapes(n):
+        spec = jax.tree.map(lambda x: jax.ShapeDtypeStruct((n, *x.shape[1:]), x.dtype), args)
+        return jax.eval_shape(jax.vmap(trainer.init), *spec)
+    return jax.tree.map(lambda one, two: one.shape != two.shape, shapes(1), shapes(2))
+
+
 def seed_policy(trainer: "Trainer", state: TrainState, seed_index: int = 0):
     """`policy(obs, goal) -> action`: the deterministic policy of seed `seed_index` of a
     seed-stacked state, as the env is given it (`Trainer.env_action`). Only `state.learner` is
