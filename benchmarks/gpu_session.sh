@@ -85,21 +85,22 @@
 # progress finish and save, so a job whose chunk takes longer needs more (HalfCheetah VDI's chunk
 # of 2,000 train steps takes about 54 s on an H200, then its evaluation and checkpoint)
 #
-# The next session (after 2026-12-25 07:53's on an H200: at precision highest the warp-vs-mjx
-# tests passed, VDI HalfCheetah 809 updates/s per seed on warp; the gymnasium checks and Humanoid's
-# rates cut while compiling): warp first, since the parts must reach each fresh machine
-#   here:    git rev-parse --short HEAD > .commit (.warp_parts/ from `warp_parts.sh split`;
-#            .jax-cache/ holds 07:53's compile cache, 15 MB, the warp tests' programs among them)
+# The next session (after 2026-12-25 11:00's on an H200: gymnasium's checks on warp passed on the
+# card, 8 of 8; the Humanoid grid on warp ran 25.5 train steps/s at 6 seeds, 90k updates, and its
+# resume was refused, a bug fixed since on the CPU: a warp state's contact arrays have no seed axis)
+#   here:    git rev-parse --short HEAD > .commit; .jax-cache/ from jax-cache.tgz of 11:07
+#            (15.6 MB, the Humanoid warp programs: rm -rf .jax-cache && mkdir .jax-cache && tar
+#            xzf FILES_AT/jax-cache.tgz -C .jax-cache, if the carry leaves room)
 #   calls 1, 2 (carry [".warp"], one part each, back to back): bash benchmarks/warp_parts.sh stash
-#            (a warp-cache.tgz a call brought back goes into .warp/ beside a part, if it fits)
 #   call 3 (carry [".whl", ".commit", ".jax-cache"]; <the wheel install>; bash
-#            benchmarks/warp_parts.sh install && ...): bash benchmarks/gpu_session.sh $OUT
-#            warp_check:540
-#   call 4, the same install line: bash benchmarks/gpu_session.sh $OUT warp_humanoid:480
-#   the rest, if warp passed: KILL_AFTER=120 VDI_CKPT_MINUTES=4 VDI_PHYSICS=warp bash
-#            benchmarks/gpu_session.sh $OUT humanoid_vdi_l2:<what is left less 60>, or the
-#            HalfCheetah preset on warp (halfcheetah_vdi, VDI_PHYSICS=warp) for the runner's rate
-#            there. A machine lost mid-way takes the stash: the two stash calls again
+#            benchmarks/warp_parts.sh install && ...): KILL_AFTER=100 VDI_CKPT_MINUTES=4
+#            VDI_PHYSICS=warp bash benchmarks/gpu_session.sh $OUT humanoid_vdi_l2:450
+#   calls 4, 5 on the warm machine (export PYTHONPATH=/tmp/site:$PWD; the same line, :480, then
+#            what is left less 120): each resumes from ROOT/humanoid_vdi_l2, the GPU check of
+#            the resume fix; about 270k updates per seed in all. Or the HalfCheetah preset on
+#            warp (halfcheetah_vdi, VDI_PHYSICS=warp; 1M updates at 771 per seed need about 28
+#            minutes with the evaluations, so not in one session). A machine lost mid-way takes
+#            the stash: the two stash calls again
 #
 # A session's 30 device minutes, for example (after 2026-12-24 23:54's: 6 HalfCheetah VDI seeds
 # alone on an H100 over three chained calls reached 480k updates per seed at 39.1 train steps/s;
