@@ -179,7 +179,7 @@ def abstract_state(trainer, layout: Layout):
     env shares, `train.seed_stacked`: MuJoCo Warp's contacts) keeps its shape. ConfigError (one
     line) where such a state is to be split over more than one device."""
     shapes = jax.eval_shape(lambda: train.init_seeds(trainer))
-    stacked = train.seed_stacked(trainer)
+    stacked = train.seed_stacked(trainer, shapes)
     shared = [jax.tree_util.keystr(path) for path, s in
               jax.tree_util.tree_flatten_with_path(stacked)[0] if not s]
     if shared and layout.num_devices > 1:

@@ -147,18 +147,20 @@ def init_seeds(trainer: "Trainer") -> TrainState:
     return jax.jit(jax.vmap(trainer.init))(seed_keys(c), stacked_hparams(c))
 
 
-def seed_stacked(trainer: "Trainer") -> TrainState:
+def seed_stacked(trainer: "Trainer", shapes: TrainState | None = None) -> TrainState:
     """Per leaf of `init_seeds`'s TrainState, whether it carries the leading seed axis: False
     for an array that every env of the batch shares, which vmap leaves unstacked (MuJoCo Warp's
     contact buffer, physics="warp": `mujoco.mjx.warp.types.DATA_NON_VMAP`, one array for all
-    the envs a call steps, of a size fixed by the env's `warp_max_envs`). Read off two traces
-    of `Trainer.init` vmapped over 1 and 2 seeds (nothing is computed)."""
-    args = (seed_keys(trainer.config), stacked_hparams(trainer.config))
-
-    def shapes(n):
-        spec = jax.tree.map(lambda x: jax.ShapeDtypeStruct((n, *x.shape[1:]), x.dtype), args)
-        return jax.eval_shape(jax.vmap(trainer.init), *spec)
-    return jax.tree.map(lambda one, two: one.shape != two.shape, shapes(1), shapes(2))
+    the envs a call steps, of a size fixed by the env's `warp_max_envs`). `shapes`: the
+    `jax.eval_shape` of `init_seeds(trainer)`, traced here if not given; a second trace with one
+    seed more tells the leaves apart (nothing is computed)."""
+    c = trainer.config
+    if shapes is None:
+        shapes = jax.eval_shape(lambda: init_seeds(trainer))
+    more = jax.tree.map(lambda x: jax.ShapeDtypeStruct((c.num_seeds + 1, *x.shape[1:]), x.dtype),
+                        (seed_keys(c), stacked_hparams(c)))
+    return jax.tree.map(lambda x, y: x.shape != y.shape, shapes,
+                        jax.eval_shape(jax.vmap(trainer.init), *more))
 
 
 def seed_policy(trainer: "Trainer", state: TrainState, seed_index: int = 0):
