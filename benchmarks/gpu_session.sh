@@ -345,7 +345,7 @@ job() {  # NAME SECONDS
       need_warp "$name" || return 0
       export JAX_DEFAULT_MATMUL_PRECISION=highest
       local t0=$SECONDS
-      locomotion_tests "$secs" "warp and gymnasium" | sed -u 's/^/[gym] /' &
+      job warp_gym "$secs" | sed -u 's/^/[gym] /' &
       { locomotion_tests "$secs" "warp and not gymnasium"
         left=$((secs - SECONDS + t0))  # what the group's budget has left
         [ "$left" -gt 0 ] && locomotion_tests "$left" \

@@ -229,6 +229,15 @@ def test_two_process_shard_sweep_matches_single_process(tmp_path):
                                _final_state(tmp_path / "one", str(config_file), 50))
 
 
+def _round_trip(tmp_path, state, abstract, config, layout) -> bool:
+    """Whether `state`, saved as a checkpoint and restored into `abstract`, equals itself."""
+    checkpoints = ckpt_lib.Checkpointer(str(tmp_path / "checkpoints"))
+    checkpoints.save(1, state, config=config, wall_seconds=1.0, metrics_lines=0)
+    checkpoints.wait()
+    restored, _ = checkpoints.restore_latest(abstract, config, sharding=layout.sharding)
+    return ckpt_lib.tree_equal(jax.device_get(restored), jax.device_get(state))
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass
 class _Contacts:
@@ -273,11 +282,7 @@ def test_state_arrays_all_envs_share_keep_their_shape_through_a_checkpoint(tmp_p
     abstract = sharding.abstract_state(trainer, layout)
 
     state = train.init_seeds(trainer)
-    checkpoints = ckpt_lib.Checkpointer(str(tmp_path / "checkpoints"))
-    checkpoints.save(7, state, config=base.config, wall_seconds=1.0, metrics_lines=0)
-    checkpoints.wait()
-    restored, _ = checkpoints.restore_latest(abstract, base.config, sharding=layout.sharding)
-    assert ckpt_lib.tree_equal(jax.device_get(restored), jax.device_get(state))
+    assert _round_trip(tmp_path, state, abstract, base.config, layout)
 
     two_devices = types.SimpleNamespace(num_devices=2, padded=4, sharding=layout.sharding)
     with pytest.raises(ConfigError, match=r"devices=.*shared? .*accepted: devices=1"):
@@ -300,9 +305,4 @@ def test_warp_train_state_restores_from_its_checkpoint(tmp_path):
     state = sharding.init_seeds(trainer, layout)
     stacked = jax.tree.leaves(train.seed_stacked(trainer))
     assert not all(stacked) and any(stacked)
-    checkpoints = ckpt_lib.Checkpointer(str(tmp_path / "checkpoints"))
-    checkpoints.save(3, state, config=config, wall_seconds=1.0, metrics_lines=0)
-    checkpoints.wait()
-    restored, _ = checkpoints.restore_latest(sharding.abstract_state(trainer, layout), config,
-                                             sharding=layout.sharding)
-    assert ckpt_lib.tree_equal(jax.device_get(restored), jax.device_get(state))
+    assert _round_trip(tmp_path, state, sharding.abstract_state(trainer, layout), config, layout)
