@@ -28,7 +28,8 @@
 #   halfcheetah_vdi  the HalfCheetah VDI preset (vdi.actor_preactivation_l2 1e-3, margin 3 from update
 #                 250k), 3 seeds (issue 25);
 #                 VDI_PHYSICS (the env's physics for every vdx.run VDI job but the two grids,
-#                 `vdi_run`; default the presets' mjx; warp needs warp-lang as warp_rate does);
+#                 `vdi_run`; default the presets' mjx; warp needs warp-lang as warp_rate does),
+#                 VDI_ARGS (more --config.FIELD=VALUE words for those jobs);
 #                 VDI_CKPT_MINUTES (default 1.5): its 1.5M-transition buffers make each checkpoint
 #                 large, and a SIGINT saves at the chunk's end anyway (given KILL_AFTER for it),
 #                 so a chain of calls on one warm machine needs few within a call
@@ -230,8 +231,11 @@ set_rate_cmd() {
   else rate_cmd+=(--envs 100 --set updates_per_train_step=10 --chunk 200 --repeats 2); fi
 }
 set_rate_cmd halfcheetah
-vdi_run() {  # SECONDS ARGS: `python3 -m vdx.run ARGS` within SECONDS, on VDI_PHYSICS if set
-  budget "$1" python3 -m vdx.run "${@:2}" ${VDI_PHYSICS:+--config.env_kwargs.physics="$VDI_PHYSICS"}
+vdi_run() {  # SECONDS ARGS: `python3 -m vdx.run ARGS` within SECONDS, on VDI_PHYSICS if set,
+  # then VDI_ARGS (more --config.FIELD=VALUE words, e.g. --config.eval_every=4000)
+  # shellcheck disable=SC2086
+  budget "$1" python3 -m vdx.run "${@:2}" ${VDI_PHYSICS:+--config.env_kwargs.physics="$VDI_PHYSICS"} \
+    ${VDI_ARGS:-}
 }
 
 job() {  # NAME SECONDS
