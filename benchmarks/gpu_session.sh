@@ -86,22 +86,25 @@
 # progress finish and save, so a job whose chunk takes longer needs more (HalfCheetah VDI's chunk
 # of 2,000 train steps takes about 54 s on an H200, then its evaluation and checkpoint)
 #
-# The next session (after 2026-12-25 11:00's on an H200: gymnasium's checks on warp passed on the
-# card, 8 of 8; the Humanoid grid on warp ran 25.5 train steps/s at 6 seeds, 90k updates, and its
-# resume was refused, a bug fixed since on the CPU: a warp state's contact arrays have no seed axis)
-#   here:    git rev-parse --short HEAD > .commit; .jax-cache/ from jax-cache.tgz of 11:07
-#            (15.6 MB, the Humanoid warp programs: rm -rf .jax-cache && mkdir .jax-cache && tar
-#            xzf FILES_AT/jax-cache.tgz -C .jax-cache, if the carry leaves room)
+# The next session (after 2026-12-25 13:19's: six failed starts left 1,049 s, too little for the
+# chain below, so Figure 2's three FetchPush learners ran side by side instead, 3,067 updates/s
+# for the card, and BC's profile; benchmarks/RESULTS.md, "Figure 2's FetchPush runs side by side")
+#   here:    git rev-parse --short HEAD > .commit; carry .jax-cache only for Humanoid's programs
 #   calls 1, 2 (carry [".warp"], one part each, back to back): bash benchmarks/warp_parts.sh stash
-#   call 3 (carry [".whl", ".commit", ".jax-cache"]; <the wheel install>; bash
-#            benchmarks/warp_parts.sh install && ...): KILL_AFTER=100 VDI_CKPT_MINUTES=4
-#            VDI_PHYSICS=warp bash benchmarks/gpu_session.sh $OUT humanoid_vdi_l2:450
-#   calls 4, 5 on the warm machine (export PYTHONPATH=/tmp/site:$PWD; the same line, :480, then
-#            what is left less 120): each resumes from ROOT/humanoid_vdi_l2, the GPU check of
-#            the resume fix; about 270k updates per seed in all. Or the HalfCheetah preset on
-#            warp (halfcheetah_vdi, VDI_PHYSICS=warp; 1M updates at 771 per seed need about 28
-#            minutes with the evaluations, so not in one session). A machine lost mid-way takes
-#            the stash: the two stash calls again
+#   call 3 (carry [".whl", ".commit"]; <the wheel install>; bash benchmarks/warp_parts.sh install
+#            && ...): KILL_AFTER=90 VDI_CKPT_MINUTES=4 VDI_PHYSICS=warp
+#            VDI_ARGS=--config.eval_every=4000 bash benchmarks/gpu_session.sh $OUT halfcheetah_vdi:480
+#   calls 4, 5 on the warm machine (export PYTHONPATH=/tmp/site:$PWD; the same line, :490, then
+#            what is left less 110): each resumes from ROOT/halfcheetah_vdi, so the chain is the
+#            GPU check of warp's resume fix too. If the runner keeps throughput.py's 809 updates/s
+#            per seed (3 seeds, warp, H200), with an evaluation per 40k updates, the HalfCheetah
+#            preset gets to about 900k of its 1M updates; at the 74% of it the mjx runner kept,
+#            650k. That is issue 25's "every seed >= 0.8" (the margin's 3 seeds were 0.790,
+#            0.770, 0.865 at 480k). A machine lost mid-way takes the stash: the two stashes again
+#   or (issue 23): COLLAPSE_VARIANTS=uvd_preset COLLAPSE_SEEDS=4 COLLAPSE_SEED=0
+#            COLLAPSE_CKPT_MINUTES=4 ... collapse:540, chained (UVD alone: do its two over-estimating
+#            seeds of the side-by-side run come back?); the HER preset's two sets of 4 likewise
+#   GAIL's profile needs a call of its own (imitation_profile's half was cut writing the trace)
 #
 # A session's 30 device minutes, for example (after 2026-12-24 23:54's: 6 HalfCheetah VDI seeds
 # alone on an H100 over three chained calls reached 480k updates per seed at 39.1 train steps/s;

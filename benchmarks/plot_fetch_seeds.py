@@ -1,8 +1,10 @@
 """Per-seed FetchPush curves of the critic-collapse comparison (issue 23): success at the final
 step against env steps per seed, one panel per (learner, variant) run, each seed's line marked
 where its critic is collapsed (Q's max at or below -49, or more than half of the tanh heads'
-Q values saturated) or over-estimating (the batch's mean Q above 0, above every return a reward
-in [-1, 0] allows); prints, per run, how many seeds reach 0.9 at the last evaluation and in
+Q values saturated) or over-estimating (TD3's and HER's: the batch's mean Q above 0, above every
+return a reward in [-1, 0] allows; UVD's, whose Q is a scaled density and positive: the density
+bound active on fewer than 1 in 1,000 of the critic's targets, the bootstrap above almost every
+density); prints, per run, how many seeds reach 0.9 at the last evaluation and in
 the mean of the last 4; writes the rows of benchmarks/results/fetch_push_seeds.json (the record
 nearest below MARK env steps per seed, or the last one where the run is shorter: `env_steps`
 says which) and prints a markdown table per run.
@@ -44,8 +46,9 @@ def trailing_mean(success: list, window: int = WINDOW) -> float:
 
 
 def seed_curves(path: str) -> dict:
-    """env_steps, success (per seed), q_max, q_mean and critic_saturation (per seed; None where
-    the learner does not log them) of every evaluation record after training began."""
+    """env_steps, success (per seed), q_max, q_mean, critic_saturation and bound_active_fraction
+    (per seed; None where the learner does not log them) of every evaluation record after
+    training began."""
     rows = [json.loads(line) for line in open(path) if line.strip()]
     rows = [r for r in rows if f"{METRIC}/seeds" in r]
     trained = [r for r in rows if "q_max/seeds" in r or r["step"] > 0]
@@ -56,6 +59,8 @@ def seed_curves(path: str) -> dict:
             "q_max": [[col(r, "q_max", i) for r in trained] for i in range(n)],
             "q_mean": [[col(r, "q_mean", i) for r in trained] for i in range(n)],
             "saturation": [[col(r, "critic_saturation", i) for r in trained] for i in range(n)],
+            "bound_active": [[col(r, "bound_active_fraction", i) for r in trained]
+                             for i in range(n)],
             "trained_steps": [r["env_steps"] for r in trained]}
 
 
@@ -66,7 +71,7 @@ def merged_curves(paths: list[str]) -> dict:
     runs = [seed_curves(path) for path in paths]
     merged = {}
     for steps_key, keys in (("env_steps", ("success",)),
-                            ("trained_steps", ("q_max", "q_mean", "saturation"))):
+                            ("trained_steps", ("q_max", "q_mean", "saturation", "bound_active"))):
         common = sorted(set.intersection(*(set(c[steps_key]) for c in runs)))
         merged[steps_key] = common
         for key in keys:
@@ -82,9 +87,20 @@ def collapsed(q_max, saturation) -> bool:
     return (q is not None and q <= -49.0) or (s is not None and s > 0.5)
 
 
-def over_estimating(q_mean) -> bool:
-    """The last record's critic: the batch's mean Q above 0, which no reward in [-1, 0] allows
-    (issue 23's second failure: the actor pinned at the action bounds, Q about +16)."""
+BOUND_INACTIVE = 1e-3
+
+
+def over_estimating(q_mean, bound_active) -> bool:
+    """The last record's critic. Where the learner logs a density bound (UVD, eq. 4: the target
+    is max(bootstrap, density), so Q's fixed point is at most the density's largest value):
+    the bound active on fewer than BOUND_INACTIVE of the critic's targets, the bootstrap above
+    almost every density (H200 2026-12-25: two UVD seeds at Q 9 and 58 had it active on 0.009%
+    and 0.028%, the three at Q 0.3 on 2.6-3.8%). Else the batch's mean Q above 0, which no
+    reward in [-1, 0] allows (issue 23's second failure: the actor pinned at the action bounds,
+    Q about +16)."""
+    b = bound_active[-1] if bound_active else None
+    if b is not None:
+        return b < BOUND_INACTIVE
     q = q_mean[-1] if q_mean else None
     return q is not None and q > 0.0
 
@@ -93,7 +109,8 @@ def critic_state(c: dict, seed: int) -> str:
     """"collapsed", "over-estimating" or "" for the last record of `seed`."""
     if collapsed(c["q_max"][seed], c["saturation"][seed]):
         return "collapsed"
-    return "over-estimating" if over_estimating(c["q_mean"][seed]) else ""
+    return ("over-estimating" if over_estimating(c["q_mean"][seed], c["bound_active"][seed])
+            else "")
 
 
 def rows_at(label: str, c: dict, mark: int) -> list[dict]:

@@ -115,6 +115,22 @@ def test_fetch_seed_rows_take_the_record_at_the_mark_and_flag_collapsed_and_over
     assert [r["seed"] for r in json.loads(out.read_text())["rows"]] == [0, 1, 2, 3]
 
 
+def test_a_uvd_critic_over_estimates_where_its_density_bound_is_active_on_no_target(tmp_path):
+    """UVD's Q is a scaled density (positive, its fixed point at most the density's largest
+    value), so Q above 0 says nothing: its critic over-estimates where the bootstrap is above
+    almost every density of the batch, as on the H200's two UVD seeds of 2026-12-25 (Q 9 and 58,
+    the bound active on 0.009% and 0.028% of the targets)."""
+    recs = [{"step": 0, "env_steps": 0, "eval_success_final/seeds": [0.0, 0.0]},
+            {"step": 1000, "env_steps": 64_000, "eval_success_final/seeds": [0.0, 0.0],
+             "q_max/seeds": [92.3, 1.18], "q_mean/seeds": [58.5, 0.274],
+             "bound_active_fraction/seeds": [2.8e-4, 0.038]}]
+    path = tmp_path / "metrics.jsonl"
+    path.write_text("".join(json.dumps(r) + "\n" for r in recs))
+    c = plot_fetch_seeds.seed_curves(str(path))
+    assert [plot_fetch_seeds.critic_state(c, seed) for seed in range(2)] == [
+        "over-estimating", ""]
+
+
 def test_one_demo_rows_are_each_seeds_last_evaluation_with_falls_where_logged(tmp_path, capsys):
     def run(name, recs):
         (tmp_path / name).mkdir()
