@@ -15,14 +15,13 @@ device (6 rows) agree to float32 rounding (that grows slowly over training), wit
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import socket
 import subprocess
 import sys
 import textwrap
-
-import dataclasses
 import types
 
 import jax
@@ -276,10 +275,10 @@ def test_state_arrays_all_envs_share_keep_their_shape_through_a_checkpoint(tmp_p
     stacked = train.seed_stacked(trainer)
     assert stacked.env_state[1] == _Contacts(True, False, False)
     assert all(jax.tree.leaves(stacked.replace(env_state=stacked.env_state[0])))
-    contacts = sharding.abstract_state(trainer, layout).env_state[1]
+    abstract = sharding.abstract_state(trainer, layout)
+    contacts = abstract.env_state[1]
     assert contacts.per_env.shape == (3, 4) and contacts.shared.shape == (5, 3)
     assert contacts.shared_empty.shape == (0, 2)
-    abstract = sharding.abstract_state(trainer, layout)
 
     state = train.init_seeds(trainer)
     assert _round_trip(tmp_path, state, abstract, base.config, layout)

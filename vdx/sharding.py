@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vdx import train
-from vdx.config import ConfigError
+from vdx.config import ConfigError, fail
 
 AXIS = "seeds"
 DEVICES_ACCEPTED = ('"all" (every local device), a count 1..N of local devices, or a list of '
@@ -183,11 +183,11 @@ def abstract_state(trainer, layout: Layout):
     shared = [jax.tree_util.keystr(path) for path, s in
               jax.tree_util.tree_flatten_with_path(stacked)[0] if not s]
     if shared and layout.num_devices > 1:
-        raise ConfigError(
-            f"devices={trainer.config.devices!r} ({layout.num_devices} devices): this env's "
-            f"state has arrays that all its envs share, which are not split by seed "
-            f"({shared[0]} and {len(shared) - 1} more: MuJoCo Warp's contacts, "
-            f"env_kwargs.physics='warp'); accepted: devices=1, or physics='mjx'")
+        fail("devices", trainer.config.devices,
+             f"{layout.num_devices} devices, and this env's state has arrays that all its envs "
+             f"share, which are not split by seed ({shared[0]} and {len(shared) - 1} more: "
+             f"MuJoCo Warp's contacts, env_kwargs.physics='warp'); accepted: devices=1, or "
+             f"physics='mjx'")
     return jax.tree.map(
         lambda x, s: jax.ShapeDtypeStruct((layout.padded, *x.shape[1:]) if s else x.shape,
                                           x.dtype, sharding=layout.sharding), shapes, stacked)
